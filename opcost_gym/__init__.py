@@ -1,0 +1,25 @@
+"""opcost_gym: the cost of perception as part of reinforcement learning.
+
+Public API: ``Pathway``, ``OpCostWrapper``, ``make`` and the registered ``OpCost-*`` ids. The
+Stable-Baselines3 agent lives in ``opcost_gym.sb3`` and is imported on first use, so importing this
+package does not import torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from opcost_gym.envs import make, register_envs
+from opcost_gym.pathways import Pathway
+from opcost_gym.wrapper import OpCostWrapper
+
+__all__ = ["Pathway", "OpCostWrapper", "make", "sb3"]
+__version__ = "0.1.0"
+
+register_envs()
+
+
+def __getattr__(name: str):
+    if name == "sb3":
+        return importlib.import_module("opcost_gym.sb3")
+    raise AttributeError(f"module 'opcost_gym' has no attribute {name!r}")

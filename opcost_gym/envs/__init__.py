@@ -1,0 +1,70 @@
+"""The registered ``OpCost-*`` ids and ``make`` for wrapping any other Gymnasium id."""
+
+from __future__ import annotations
+
+import inspect
+
+import gymnasium as gym
+
+from opcost_gym.wrapper import OpCostWrapper
+
+__all__ = ["register_envs", "make", "OPCOST_IDS"]
+
+_WRAPPER_KWARGS = tuple(name for name in inspect.signature(OpCostWrapper).parameters if name != "env")
+
+OPCOST_IDS = (
+    "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0",
+    "OpCost-MiniGrid-MultiRoom-N4-S5-v0",
+    "OpCost-MiniGrid-MultiRoom-N6-S6-v0",
+    "OpCost-MiniGrid-MultiRoom-N6-v0",
+    "OpCost-Vizdoom-DefendCenter-v0",
+)
+
+
+def register_envs() -> None:
+    """Registers the paper's envs; every wrapper keyword (``lam``, ``k``, ...) passes through ``make``."""
+    # ---------------- MiniGrid ----------------
+    gym.register(
+        id="OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0",
+        entry_point="opcost_gym.envs.minigrid:dynamic_obstacles",
+        kwargs={"size": 8, "n_obstacles": 4},
+    )
+    gym.register(
+        id="OpCost-MiniGrid-MultiRoom-N4-S5-v0",
+        entry_point="opcost_gym.envs.minigrid:multi_room",
+        kwargs={"n_rooms": 4, "max_room_size": 5},
+    )
+    gym.register(
+        id="OpCost-MiniGrid-MultiRoom-N6-S6-v0",
+        entry_point="opcost_gym.envs.minigrid:multi_room",
+        kwargs={"n_rooms": 6, "max_room_size": 6},
+    )
+    gym.register(
+        id="OpCost-MiniGrid-MultiRoom-N6-v0",
+        entry_point="opcost_gym.envs.minigrid:multi_room",
+        kwargs={"n_rooms": 6, "max_room_size": 10},
+    )
+    # ---------------- ViZDoom ----------------
+    gym.register(
+        id="OpCost-Vizdoom-DefendCenter-v0",
+        entry_point="opcost_gym.envs.vizdoom:defend_center",
+        kwargs={"frame_skip": 4},
+    )
+
+
+def make(env_id: str, **kwargs) -> gym.Env:
+    """Makes ``env_id`` as a cost-augmented env.
+
+    A registered ``OpCost-*`` id is made as it is. Any other id is made with the keywords that are
+    not the wrapper's, then wrapped in ``OpCostWrapper`` with the rest.
+
+    Example:
+        >>> import opcost_gym
+        >>> env = opcost_gym.make("CartPole-v1", k=3, lam=0.1)
+        >>> env.unwrapped.spec.id, env.get_wrapper_attr("lam")
+        ('CartPole-v1', 0.1)
+    """
+    if env_id in gym.registry and str(gym.registry[env_id].entry_point).startswith("opcost_gym"):
+        return gym.make(env_id, **kwargs)
+    wrapper_kwargs = {key: kwargs.pop(key) for key in _WRAPPER_KWARGS if key in kwargs}
+    return OpCostWrapper(gym.make(env_id, **kwargs), **wrapper_kwargs)

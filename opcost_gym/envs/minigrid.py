@@ -1,0 +1,133 @@
+"""MiniGrid presets of the paper (sections 3.1 and 3.2).
+
+* ``MiniGridAdapter``: drops the ``mission`` text (SB3 cannot take it) and sets ``info["is_success"]``
+  at episode end (a positive terminal reward).
+* ``ProgressReward``: adds a reward for every cell the agent gets nearer the goal.
+* ``dynamic_obstacles`` and ``multi_room``: the entry points of the registered ``OpCost-MiniGrid-*`` ids.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+from gymnasium import spaces
+from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
+
+from opcost_gym.wrapper import OpCostWrapper
+
+__all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room", "goal_distance", "obstacle_distance", "at_door"]
+
+
+class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+    """Drops the ``mission`` key and reports ``is_success`` on the last step of an episode."""
+
+    def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.ObservationWrapper.__init__(self, env)
+        self.observation_space = spaces.Dict(
+            {key: space for key, space in env.observation_space.spaces.items() if key != "mission"}
+        )
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        return {key: value for key, value in observation.items() if key != "mission"}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        if terminated or truncated:
+            info = {**info, "is_success": bool(terminated and reward > 0)}
+        return obs, reward, terminated, truncated, info
+
+
+def goal_distance(env: gym.Env) -> int:
+    """Manhattan distance from the agent to the goal square of a MiniGrid env."""
+    grid = env.unwrapped.grid
+    goal = next(
+        (i % grid.width, i // grid.width)
+        for i, cell in enumerate(grid.grid)
+        if cell is not None and cell.type == "goal"
+    )
+    x, y = env.unwrapped.agent_pos
+    return abs(int(x) - goal[0]) + abs(int(y) - goal[1])
+
+
+class ProgressReward(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Adds ``scale`` for every cell the agent gets nearer the goal (and takes it off for every cell
+    farther), so an episode's shaping sums to ``scale * (start distance - end distance)``."""
+
+    def __init__(self, env: gym.Env, scale: float = 0.1):
+        gym.utils.RecordConstructorArgs.__init__(self, scale=scale)
+        gym.Wrapper.__init__(self, env)
+        self.scale = float(scale)
+        self._distance = 0
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._distance = goal_distance(self.env)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        distance = goal_distance(self.env)
+        reward = float(reward) + self.scale * (self._distance - distance)
+        self._distance = distance
+        return obs, reward, terminated, truncated, info
+
+
+def dynamic_obstacles(
+    size: int = 8,
+    n_obstacles: int = 4,
+    progress_reward: float = 0.1,
+    max_steps: int | None = None,
+    render_mode: str | None = None,
+    **wrapper_kwargs,
+) -> OpCostWrapper:
+    """Dynamic-Obstacles (paper 3.1): reach the goal while obstacles move at random; a collision ends
+    the episode with reward -1. Actions are ``Discrete(3)``: left, right, forward. The view is 7x7.
+
+    ``progress_reward`` adds that much per cell nearer the goal (Manhattan distance), as the paper's
+    env rewards progress; ``0`` switches it off. The other keywords go to ``OpCostWrapper``.
+    """
+    env: gym.Env = DynamicObstaclesEnv(
+        size=size, n_obstacles=n_obstacles, max_steps=max_steps, render_mode=render_mode
+    )
+    env = MiniGridAdapter(env)
+    if progress_reward:
+        env = ProgressReward(env, scale=progress_reward)
+    return OpCostWrapper(env, **wrapper_kwargs)
+
+
+def multi_room(
+    n_rooms: int = 4,
+    max_room_size: int = 5,
+    max_steps: int | None = None,
+    render_mode: str | None = None,
+    **wrapper_kwargs,
+) -> OpCostWrapper:
+    """MultiRoom (paper 3.2): cross ``n_rooms`` rooms of at most ``max_room_size`` cells a side,
+    opening each door, to the goal in the last room. Actions are MiniGrid's ``Discrete(7)``.
+    The other keywords go to ``OpCostWrapper``."""
+    env: gym.Env = MultiRoomEnv(
+        minNumRooms=n_rooms,
+        maxNumRooms=n_rooms,
+        maxRoomSize=max_room_size,
+        max_steps=max_steps,
+        render_mode=render_mode,
+    )
+    return OpCostWrapper(MiniGridAdapter(env), **wrapper_kwargs)
+
+
+def obstacle_distance(env: gym.Env) -> int:
+    """Manhattan distance from the agent to the nearest obstacle of a Dynamic-Obstacles env."""
+    x, y = env.unwrapped.agent_pos
+    positions = (obstacle.cur_pos for obstacle in env.unwrapped.obstacles)
+    return min(abs(int(x) - int(ox)) + abs(int(y) - int(oy)) for ox, oy in positions)
+
+
+def at_door(env: gym.Env) -> bool:
+    """Whether the agent of a MultiRoom env stands on or faces a door cell."""
+    unwrapped = env.unwrapped
+    here = unwrapped.grid.get(*unwrapped.agent_pos)
+    ahead = unwrapped.grid.get(*unwrapped.front_pos)
+    return any(cell is not None and cell.type == "door" for cell in (here, ahead))
+

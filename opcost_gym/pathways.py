@@ -1,0 +1,90 @@
+"""Perception pathways and their costs.
+
+A pathway is one way for the agent to produce its next hidden state. It costs env ticks
+(``time_cost``) and energy (``energy_cost``); an observing pathway delivers the real observation.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+from typing import Sequence
+
+__all__ = ["Pathway", "default_pathways", "COST_FORMS", "ops_rewards"]
+
+COST_FORMS = ("bonus", "penalty")
+
+
+@dataclass(frozen=True)
+class Pathway:
+    """One perception pathway.
+
+    Args:
+        name: A short label, unique among the wrapper's pathways.
+        time_cost: Env ticks that pass while the pathway runs, an integer >= 1.
+        energy_cost: Energy the pathway spends, a finite float >= 0.
+        observes: Whether the pathway delivers the real observation.
+
+    Example:
+        >>> Pathway("observe", time_cost=3, energy_cost=3.0, observes=True)
+        Pathway(name='observe', time_cost=3, energy_cost=3.0, observes=True)
+    """
+
+    name: str
+    time_cost: int
+    energy_cost: float
+    observes: bool
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Pathway name must be a non-empty str, actual value: {self.name!r}")
+        if not _is_integer(self.time_cost) or self.time_cost < 1:
+            raise ValueError(
+                f"Pathway {self.name!r}: time_cost must be an integer >= 1, actual value: {self.time_cost!r}"
+            )
+        try:
+            energy = float(self.energy_cost)
+        except (TypeError, ValueError):
+            energy = math.nan
+        if math.isnan(energy) or math.isinf(energy) or energy < 0:
+            raise ValueError(
+                f"Pathway {self.name!r}: energy_cost must be a finite float >= 0, actual value: {self.energy_cost!r}"
+            )
+        if not isinstance(self.observes, bool):
+            raise TypeError(f"Pathway {self.name!r}: observes must be a bool, actual value: {self.observes!r}")
+        object.__setattr__(self, "time_cost", int(self.time_cost))
+        object.__setattr__(self, "energy_cost", energy)
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def default_pathways(k: int = 2, asynchronous: bool = False) -> tuple[Pathway, Pathway]:
+    """The paper's two pathways: ``observe`` (energy ``k``) and ``predict`` (energy 1).
+
+    Observing takes ``k`` ticks when ``asynchronous``, else one tick, as in the paper's experiments.
+    """
+    if not _is_integer(k) or k < 1:
+        raise ValueError(f"k must be an integer >= 1, actual value: {k!r}")
+    k = int(k)
+    return (
+        Pathway("observe", time_cost=k if asynchronous else 1, energy_cost=float(k), observes=True),
+        Pathway("predict", time_cost=1, energy_cost=1.0, observes=False),
+    )
+
+
+def ops_rewards(pathways: Sequence[Pathway], cost_form: str) -> tuple[float, ...]:
+    """The operation reward ``r_ops`` of each pathway.
+
+    ``bonus`` (the paper's): 1 for the cheapest pathway down to 0 for the dearest, linear in energy
+    (0 for all when every energy is equal). ``penalty``: ``-energy / max_energy`` (0 when all are free).
+    """
+    energies = [p.energy_cost for p in pathways]
+    low, high = min(energies), max(energies)
+    if cost_form == "bonus":
+        return tuple(0.0 if high == low else (high - e) / (high - low) for e in energies)
+    if cost_form == "penalty":
+        return tuple(0.0 if high == 0 else -e / high for e in energies)
+    raise ValueError(f"cost_form must be one of {COST_FORMS}, actual value: {cost_form!r}")

@@ -1,0 +1,299 @@
+"""The cost-augmented MDP for any Gymnasium env.
+
+* ``OpCostWrapper``: joins a choice of perception pathway to the env's action, charges its time cost
+  in env ticks and its energy cost as reward, and masks the observation when the pathway does not
+  observe.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import CustomSpaceError
+from gymnasium.wrappers.utils import create_zero_array
+
+from opcost_gym.pathways import Pathway, default_pathways, ops_rewards
+
+__all__ = ["OpCostWrapper", "MASKED_OBS", "RESERVED_KEYS"]
+
+MASKED_OBS = ("zeros", "last")
+RESERVED_KEYS = ("observed", "op", "prev_action")
+_PLAIN_ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
+
+
+class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Turns an env into the cost-augmented MDP: each step picks an env action and a pathway.
+
+    The action at step t is ``(pathway for the next perception, env action now)``, pathway first:
+    ``Discrete(n)`` becomes ``MultiDiscrete([n_pathways, n])``, a one-dimensional ``MultiDiscrete(v)``
+    becomes ``MultiDiscrete([n_pathways, *v])`` and any other space becomes
+    ``Dict({"op": Discrete(n_pathways), "action": inner})``.
+
+    A pathway of time cost ``c`` spends ``c`` env ticks: tick 1 applies the action, ticks 2..c the
+    delay action (the same action again, or a given no-op). An observing pathway delivers the
+    observation captured after tick 1; any other delivers the masked observation (zeros of the
+    space, or the last delivered one). Rewards of all ticks are summed into ``reward_ext``. The step's
+    reward is ``reward_ext + lam * reward_ops``.
+
+    Observation: a ``Dict`` holding the inner observation under ``"obs"`` (a ``Dict`` inner
+    observation has its keys merged into the top level instead), ``"observed"`` (``MultiBinary(1)``),
+    ``"op"`` (the pathway that ran) and ``"prev_action"`` (the env action applied on this step; zeros
+    of the action space after ``reset``, flattened where the action space is not a plain space).
+
+    Info on every step: ``reward_ext``, ``reward_ops``, ``op``, ``observed``, ``ticks``, ``energy``.
+    On the last step of an episode also ``opcost_episode`` with ``steps``, ``ticks``, ``energy``,
+    ``prediction_rate`` (fraction of steps not observed) and ``op_counts`` (by pathway name).
+
+    Args:
+        env: The env to wrap.
+        pathways: The pathways, at least two, at least one observing. ``None`` gives the paper's
+            ``observe`` (time ``k`` if ``asynchronous`` else 1, energy ``k``) and ``predict``
+            (time 1, energy 1); ``k`` and ``asynchronous`` only shape these defaults.
+        k: The observe pathway's cost relative to predicting.
+        asynchronous: Whether observing takes ``k`` ticks in the default pathways.
+        lam: Weight of ``reward_ops`` in the reward; settable at run time (``set_lam`` through
+            ``env_method``, or ``set_attr("lam", ...)`` on a Gymnasium vector env).
+        cost_form: ``"bonus"`` (1 for the cheapest pathway down to 0 for the dearest, linear in
+            energy) or ``"penalty"`` (``-energy / max_energy``).
+        delay_action: ``"repeat"`` or an action of the inner action space applied on delay ticks.
+        masked_obs: ``"zeros"`` or ``"last"``.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> env = OpCostWrapper(gym.make("CartPole-v1"), k=4, lam=0.5)
+        >>> env.action_space
+        MultiDiscrete([2 2])
+        >>> obs, info = env.reset(seed=0)
+        >>> obs, reward, terminated, truncated, info = env.step([1, 0])  # predict, push left
+        >>> obs["observed"], info["reward_ext"], info["reward_ops"], reward
+        (array([0], dtype=int8), 1.0, 1.0, 1.5)
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        pathways: Sequence[Pathway] | None = None,
+        *,
+        k: int = 2,
+        asynchronous: bool = False,
+        lam: float = 0.0,
+        cost_form: str = "bonus",
+        delay_action: Any = "repeat",
+        masked_obs: str = "zeros",
+    ):
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            pathways=pathways,
+            k=k,
+            asynchronous=asynchronous,
+            lam=lam,
+            cost_form=cost_form,
+            delay_action=delay_action,
+            masked_obs=masked_obs,
+        )
+        gym.Wrapper.__init__(self, env)
+
+        self.pathways = _check_pathways(default_pathways(k, asynchronous) if pathways is None else pathways)
+        self.cost_form = cost_form
+        self._ops_rewards = ops_rewards(self.pathways, cost_form)
+        self._energies = tuple(p.energy_cost for p in self.pathways)
+        self.lam = lam
+        if masked_obs not in MASKED_OBS:
+            raise ValueError(f"masked_obs must be one of {MASKED_OBS}, actual value: {masked_obs!r}")
+        self.masked_obs = masked_obs
+
+        inner_action_space = env.action_space
+        if isinstance(delay_action, str) and delay_action == "repeat":
+            self._delay_action = None
+        elif inner_action_space.contains(delay_action):
+            self._delay_action = delay_action
+        else:
+            raise ValueError(
+                f"delay_action must be 'repeat' or an action of the inner action space {inner_action_space}, "
+                f"actual value: {delay_action!r}"
+            )
+
+        self.action_space = _augment_action_space(inner_action_space, len(self.pathways))
+        if isinstance(self.action_space, spaces.MultiDiscrete):
+            self._bounds = [(int(low), int(low + n)) for low, n in zip(self.action_space.start, self.action_space.nvec)]
+        self._flatten_prev_action = not isinstance(inner_action_space, _PLAIN_ACTION_SPACES)
+        prev_action_space = (
+            spaces.flatten_space(inner_action_space) if self._flatten_prev_action else inner_action_space
+        )
+        self._merge_obs = isinstance(env.observation_space, spaces.Dict)
+        inner_obs = dict(env.observation_space.spaces) if self._merge_obs else {"obs": env.observation_space}
+        clash = sorted(set(inner_obs) & set(RESERVED_KEYS))
+        if clash:
+            raise ValueError(
+                f"env observation keys {clash} clash with the keys the wrapper adds, {RESERVED_KEYS}; rename them"
+            )
+        self.observation_space = spaces.Dict(
+            {
+                **inner_obs,
+                "observed": spaces.MultiBinary(1),
+                "op": spaces.Discrete(len(self.pathways)),
+                "prev_action": prev_action_space,
+            }
+        )
+        try:
+            self._zero_obs = create_zero_array(env.observation_space)
+        except CustomSpaceError as error:
+            raise TypeError(
+                f"env.observation_space must be made of gymnasium's own spaces so a masked observation can be "
+                f"built; drop the others first (MiniGrid: opcost_gym.envs.minigrid.MiniGridAdapter drops "
+                f"'mission'), actual value: {env.observation_space}"
+            ) from error
+        self._zero_prev_action = create_zero_array(prev_action_space)
+        self._reset_op = next(i for i, p in enumerate(self.pathways) if p.observes)
+        self._last_obs = self._zero_obs
+        self._episode = _EpisodeTally(len(self.pathways))
+
+    @property
+    def lam(self) -> float:
+        """Weight of ``reward_ops`` in the step's reward."""
+        return self._lam
+
+    @lam.setter
+    def lam(self, value: float):
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            value = math.nan
+        if not math.isfinite(value):
+            raise ValueError(f"lam must be a finite float, actual value: {value!r}")
+        self._lam = value
+
+    def set_lam(self, value: float) -> None:
+        """Sets ``lam``; reachable through SB3's ``VecEnv.env_method("set_lam", value)``."""
+        self.lam = value
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._last_obs = obs
+        self._episode = _EpisodeTally(len(self.pathways))
+        return self._augment(obs, self._reset_op, True, _fresh_copy(self._zero_prev_action)), info
+
+    def step(self, action):
+        op, env_action = self._split_action(action)
+        pathway = self.pathways[op]
+        delay_action = env_action if self._delay_action is None else self._delay_action
+
+        obs, reward_ext, terminated, truncated, info = self.env.step(env_action)
+        reward_ext = float(reward_ext)
+        ticks = 1
+        while ticks < pathway.time_cost and not (terminated or truncated):
+            _, reward, terminated, truncated, info = self.env.step(delay_action)
+            reward_ext += float(reward)
+            ticks += 1
+
+        if pathway.observes:
+            self._last_obs = obs
+            delivered = obs
+        else:
+            delivered = _fresh_copy(self._last_obs if self.masked_obs == "last" else self._zero_obs)
+        if self._flatten_prev_action:
+            prev_action = spaces.flatten(self.env.action_space, env_action)
+        else:
+            prev_action = _fresh_copy(env_action)
+
+        reward_ops = self._ops_rewards[op]
+        self._episode.add(op, pathway.observes, ticks, pathway.energy_cost)
+        info = dict(info)
+        info.update(
+            reward_ext=reward_ext,
+            reward_ops=reward_ops,
+            op=op,
+            observed=pathway.observes,
+            ticks=ticks,
+            energy=pathway.energy_cost,
+        )
+        if terminated or truncated:
+            info["opcost_episode"] = self._episode.summary([p.name for p in self.pathways])
+        reward = reward_ext + self._lam * reward_ops
+        return self._augment(delivered, op, pathway.observes, prev_action), reward, terminated, truncated, info
+
+    def _split_action(self, action) -> tuple[int, Any]:
+        if isinstance(self.action_space, spaces.MultiDiscrete):
+            values = np.asarray(action)
+            items = values.tolist() if values.shape == self.action_space.shape else ()
+            if items and all(type(v) is int and low <= v < high for v, (low, high) in zip(items, self._bounds)):
+                if isinstance(self.env.action_space, spaces.Discrete):
+                    return items[0], items[1]
+                return items[0], np.array(items[1:], dtype=self.env.action_space.dtype)
+        elif self.action_space.contains(action):
+            return int(action["op"]), action["action"]
+        raise ValueError(f"action must lie in the action space {self.action_space}, actual value: {action!r}")
+
+    def _augment(self, obs, op: int, observed: bool, prev_action) -> dict[str, Any]:
+        augmented = dict(obs) if self._merge_obs else {"obs": obs}
+        augmented["observed"] = np.array([observed], dtype=np.int8)
+        augmented["op"] = np.int64(op)
+        augmented["prev_action"] = prev_action
+        return augmented
+
+
+def _fresh_copy(value):
+    """A copy that shares no array with ``value`` (observations must not share objects)."""
+    if isinstance(value, np.ndarray):
+        return value.copy()
+    if isinstance(value, dict):
+        return {key: _fresh_copy(item) for key, item in value.items()}
+    if isinstance(value, (int, float, np.generic)):
+        return value
+    return copy.deepcopy(value)
+
+
+class _EpisodeTally:
+    """Per-episode counts behind ``info["opcost_episode"]``."""
+
+    def __init__(self, n_pathways: int):
+        self.steps = 0
+        self.observed = 0
+        self.ticks = 0
+        self.energy = 0.0
+        self.op_counts = [0] * n_pathways
+
+    def add(self, op: int, observed: bool, ticks: int, energy: float) -> None:
+        self.steps += 1
+        self.observed += int(observed)
+        self.ticks += ticks
+        self.energy += energy
+        self.op_counts[op] += 1
+
+    def summary(self, names: Sequence[str]) -> dict[str, Any]:
+        return {
+            "steps": self.steps,
+            "ticks": self.ticks,
+            "energy": self.energy,
+            "prediction_rate": 1.0 - self.observed / self.steps,
+            "op_counts": dict(zip(names, self.op_counts)),
+        }
+
+
+def _check_pathways(pathways) -> tuple[Pathway, ...]:
+    if isinstance(pathways, (str, bytes)) or not isinstance(pathways, Sequence):
+        raise TypeError(f"pathways must be a sequence of Pathway, actual value: {pathways!r}")
+    checked = tuple(p if isinstance(p, Pathway) else Pathway(*p) for p in pathways)
+    if len(checked) < 2:
+        raise ValueError(f"pathways must hold at least 2 pathways, actual number: {len(checked)}")
+    if not any(p.observes for p in checked):
+        raise ValueError("pathways must hold at least one pathway with observes=True, actual: none observes")
+    names = [p.name for p in checked]
+    if len(set(names)) != len(names):
+        raise ValueError(f"pathway names must be unique, actual names: {names}")
+    return checked
+
+
+def _augment_action_space(inner: spaces.Space, n_pathways: int) -> spaces.Space:
+    if not isinstance(inner, spaces.Space):
+        raise TypeError(f"env.action_space must be a gymnasium Space, actual value: {inner!r}")
+    if isinstance(inner, spaces.Discrete):
+        return spaces.MultiDiscrete([n_pathways, inner.n], start=[0, inner.start])
+    if isinstance(inner, spaces.MultiDiscrete) and inner.nvec.ndim == 1:
+        return spaces.MultiDiscrete([n_pathways, *inner.nvec], start=[0, *inner.start], dtype=inner.dtype)
+    return spaces.Dict({"op": spaces.Discrete(n_pathways), "action": inner})

@@ -1,0 +1,133 @@
+"""Every registered OpCost id, and a wrapped env of each space type, conforms to Gymnasium and SB3."""
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env, data_equivalence
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+import opcost_gym
+from opcost_gym import OpCostWrapper
+from tests.envs import SPACE_CASES
+
+REGISTERED_IDS = sorted(
+    env_id for env_id, spec in gym.registry.items() if str(spec.entry_point).startswith("opcost_gym")
+)
+
+
+def make_space_env(case: str) -> gym.Env:
+    observation_space, action_space = SPACE_CASES[case]
+    return OpCostWrapper(
+        gym.make("OpCostTest-Space-v0", observation_space=observation_space, action_space=action_space), k=3
+    )
+
+
+ENV_FACTORIES = {env_id: (lambda env_id=env_id: gym.make(env_id)) for env_id in REGISTERED_IDS}
+ENV_FACTORIES.update({case: (lambda case=case: make_space_env(case)) for case in SPACE_CASES})
+SB3_FACTORIES = {name: factory for name, factory in ENV_FACTORIES.items() if "box-action" not in name}
+
+
+def rollout(env: gym.Env, seed: int, steps: int = 30) -> list:
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    trace = [obs]
+    for _ in range(steps):
+        assert env.observation_space.contains(obs)
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        trace.append((obs, reward, terminated, truncated, info["op"], info["ticks"]))
+        if terminated or truncated:
+            obs, _ = env.reset()
+            trace.append(obs)
+    assert env.observation_space.contains(obs)
+    return trace
+
+
+def test_all_paper_ids_are_registered():
+    assert set(opcost_gym.envs.OPCOST_IDS) <= set(REGISTERED_IDS)
+
+
+def test_multiroom_n4_s5_has_four_rooms():
+    env = gym.make("OpCost-MiniGrid-MultiRoom-N4-S5-v0")
+    for seed in range(5):
+        env.reset(seed=seed)
+        assert len(env.unwrapped.rooms) == 4
+
+
+@pytest.mark.parametrize("name", ENV_FACTORIES)
+def test_gymnasium_check_env(name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(ENV_FACTORIES[name](), skip_render_check=True)
+
+
+@pytest.mark.parametrize("name", SB3_FACTORIES)
+def test_sb3_check_env(name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sb3_check_env(SB3_FACTORIES[name]())
+
+
+@pytest.mark.parametrize("name", ENV_FACTORIES)
+def test_same_seed_same_rollout(name):
+    first, second = ENV_FACTORIES[name](), ENV_FACTORIES[name]()
+    assert data_equivalence(rollout(first, seed=3), rollout(second, seed=3))
+    assert not data_equivalence(rollout(first, seed=3), rollout(second, seed=4))
+
+
+@pytest.mark.parametrize("name", ENV_FACTORIES)
+def test_pickle_round_trip(name):
+    env = ENV_FACTORIES[name]()
+    env.reset(seed=0)
+    copy = pickle.loads(pickle.dumps(env))
+    assert data_equivalence(rollout(env, seed=5), rollout(copy, seed=5))
+
+
+@pytest.mark.parametrize("name", ENV_FACTORIES)
+def test_make_from_spec_rebuilds(name):
+    env = ENV_FACTORIES[name]()
+    rebuilt = gym.make(env.spec)
+    assert str(rebuilt).count("OpCostWrapper") == 1
+    assert rebuilt.observation_space == env.observation_space and rebuilt.action_space == env.action_space
+    assert data_equivalence(rollout(env, seed=1), rollout(rebuilt, seed=1))
+
+
+def test_make_passes_wrapper_kwargs():
+    env = gym.make("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", lam=0.3, k=5, asynchronous=True, cost_form="penalty")
+    wrapper = env.get_wrapper_attr("pathways")
+    assert wrapper[0].time_cost == 5 and env.get_wrapper_attr("lam") == 0.3
+    assert gym.make(env.spec).get_wrapper_attr("cost_form") == "penalty"
+
+
+def step_vector(vec, n_envs: int, steps: int = 10):
+    vec.action_space.seed(0)
+    for _ in range(steps):
+        vec.step(vec.action_space.sample())
+
+
+@pytest.mark.parametrize("name", ENV_FACTORIES)
+def test_gymnasium_vector_envs(name):
+    for vector_cls in (gym.vector.SyncVectorEnv, gym.vector.AsyncVectorEnv):
+        vec = vector_cls([ENV_FACTORIES[name]] * 2)
+        obs, _ = vec.reset(seed=0)
+        assert vec.observation_space.contains(obs)
+        step_vector(vec, 2)
+        vec.set_attr("lam", 0.5)
+        assert list(vec.get_attr("lam")) == [0.5, 0.5]
+        vec.close()
+
+
+@pytest.mark.parametrize("name", SB3_FACTORIES)
+def test_sb3_vector_envs(name):
+    for vec in (DummyVecEnv([SB3_FACTORIES[name]] * 2), SubprocVecEnv([SB3_FACTORIES[name]] * 2, "fork")):
+        vec.seed(0)
+        obs = vec.reset()
+        assert set(obs) == set(vec.observation_space.spaces)
+        for _ in range(10):
+            vec.step(np.array([vec.action_space.sample() for _ in range(2)]))
+        vec.env_method("set_lam", 0.5)
+        assert vec.env_method("get_wrapper_attr", "lam") == [0.5, 0.5]
+        vec.close()

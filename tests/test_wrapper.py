@@ -1,0 +1,233 @@
+"""Semantics of OpCostWrapper on seeded, deterministic rollouts."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+from gymnasium.vector import SyncVectorEnv
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from opcost_gym import OpCostWrapper, Pathway
+from tests.envs import SpaceEnv, TickEnv
+
+OBSERVE, PREDICT = 0, 1
+
+
+def tick_env(**kwargs) -> OpCostWrapper:
+    env_kwargs = {key: kwargs.pop(key) for key in ("terminate_at", "truncate_at") if key in kwargs}
+    env = OpCostWrapper(TickEnv(**env_kwargs), **kwargs)
+    env.reset(seed=0)
+    return env
+
+
+def test_default_pathways():
+    sync = OpCostWrapper(TickEnv(), k=4)
+    assert sync.pathways == (Pathway("observe", 1, 4.0, True), Pathway("predict", 1, 1.0, False))
+    asynchronous = OpCostWrapper(TickEnv(), k=4, asynchronous=True)
+    assert asynchronous.pathways[0] == Pathway("observe", 4, 4.0, True)
+
+
+def test_spaces():
+    env = OpCostWrapper(TickEnv())
+    assert env.action_space == spaces.MultiDiscrete([2, 3])
+    assert set(env.observation_space.spaces) == {"obs", "observed", "op", "prev_action"}
+    assert env.observation_space["prev_action"] == spaces.Discrete(3)
+    multi = OpCostWrapper(SpaceEnv(spaces.Dict({"a": spaces.Discrete(2)}), spaces.MultiDiscrete([3, 5])))
+    assert multi.action_space == spaces.MultiDiscrete([2, 3, 5])
+    assert set(multi.observation_space.spaces) == {"a", "observed", "op", "prev_action"}
+    box = OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,))))
+    assert box.action_space == spaces.Dict({"op": spaces.Discrete(2), "action": spaces.Box(-1, 1, (2,))})
+
+
+def test_reset_delivers_a_real_observation():
+    env = OpCostWrapper(TickEnv())
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(obs["obs"], [0, 0])
+    assert obs["observed"][0] == 1 and obs["op"] == OBSERVE and obs["prev_action"] == 0
+
+
+def test_next_perception_follows_the_chosen_pathway():
+    env = tick_env()
+    obs, *_ = env.step([PREDICT, 2])
+    assert obs["observed"][0] == 0 and obs["op"] == PREDICT and obs["prev_action"] == 2
+    np.testing.assert_array_equal(obs["obs"], [0, 0])
+    obs, *_ = env.step([OBSERVE, 1])
+    assert obs["observed"][0] == 1 and obs["op"] == OBSERVE and obs["prev_action"] == 1
+    np.testing.assert_array_equal(obs["obs"], [2, 1])
+
+
+def test_masked_observation_last():
+    env = tick_env(masked_obs="last")
+    env.step([OBSERVE, 1])
+    env.step([PREDICT, 2])
+    obs, *_ = env.step([PREDICT, 0])
+    np.testing.assert_array_equal(obs["obs"], [1, 1])
+    assert obs["observed"][0] == 0
+
+
+def test_time_cost_consumes_ticks_with_the_delay_action():
+    pathways = [Pathway("observe", 3, 3.0, True), Pathway("predict", 1, 1.0, False)]
+    env = tick_env(pathways=pathways)
+    obs, reward, terminated, truncated, info = env.step([OBSERVE, 2])
+    assert env.unwrapped.applied == [2, 2, 2]
+    assert info["ticks"] == 3 and info["reward_ext"] == 1.0 + 2.0 + 3.0
+    np.testing.assert_array_equal(obs["obs"], [1, 2])  # captured after tick 1, two ticks stale
+    env.step([PREDICT, 1])
+    assert env.unwrapped.applied == [2, 2, 2, 1]
+
+    noop = tick_env(pathways=pathways, delay_action=0)
+    noop.step([OBSERVE, 2])
+    assert noop.unwrapped.applied == [2, 0, 0]
+
+
+@pytest.mark.parametrize("flag", ["terminate_at", "truncate_at"])
+def test_episode_ending_inside_a_delay(flag):
+    env = tick_env(pathways=[Pathway("observe", 4, 4.0, True), Pathway("predict", 1, 1.0, False)], **{flag: 2})
+    _, _, terminated, truncated, info = env.step([OBSERVE, 1])
+    assert (terminated, truncated) == ((True, False) if flag == "terminate_at" else (False, True))
+    assert info["ticks"] == 2 and info["reward_ext"] == 3.0 and env.unwrapped.applied == [1, 1]
+    assert info["opcost_episode"] == {
+        "steps": 1, "ticks": 2, "energy": 4.0, "prediction_rate": 0.0, "op_counts": {"observe": 1, "predict": 0},
+    }
+
+
+def test_bonus_and_penalty_rewards():
+    pathways = [
+        Pathway("observe", 1, 4.0, True),
+        Pathway("glance", 1, 2.0, True),
+        Pathway("predict", 1, 1.0, False),
+    ]
+    bonus = tick_env(pathways=pathways, lam=0.5)
+    penalty = tick_env(pathways=pathways, lam=0.5, cost_form="penalty")
+    expected_bonus = [0.0, 2.0 / 3.0, 1.0]
+    expected_penalty = [-1.0, -0.5, -0.25]
+    for op in range(3):
+        for env, expected in ((bonus, expected_bonus), (penalty, expected_penalty)):
+            _, reward, _, _, info = env.step([op, 0])
+            assert info["reward_ops"] == pytest.approx(expected[op])
+            assert reward == pytest.approx(info["reward_ext"] + 0.5 * info["reward_ops"])
+            assert info["energy"] == pathways[op].energy_cost and info["op"] == op
+            assert info["observed"] == pathways[op].observes
+
+
+def test_episode_summary():
+    env = tick_env(terminate_at=4)
+    infos = [env.step([op, 0])[4] for op in (OBSERVE, PREDICT, PREDICT, OBSERVE)]
+    assert "opcost_episode" not in infos[2]
+    assert infos[3]["opcost_episode"] == {
+        "steps": 4, "ticks": 4, "energy": 6.0, "prediction_rate": 0.5, "op_counts": {"observe": 2, "predict": 2},
+    }
+    assert infos[3]["tick"] == 4  # the inner env's info is kept
+
+
+def test_lam_set_at_run_time():
+    env = tick_env()
+    env.lam = 2.0
+    _, reward, _, _, info = env.step([PREDICT, 0])
+    assert reward == info["reward_ext"] + 2.0
+
+
+def test_lam_through_vector_envs():
+    gym_vec = SyncVectorEnv([lambda: OpCostWrapper(TickEnv())] * 2)
+    gym_vec.reset(seed=0)
+    gym_vec.set_attr("lam", 3.0)
+    _, rewards, *_ = gym_vec.step(np.array([[PREDICT, 0], [OBSERVE, 0]]))
+    np.testing.assert_array_equal(rewards, [1.0 + 3.0, 1.0])
+
+    sb3_vec = DummyVecEnv([lambda: OpCostWrapper(TickEnv())] * 2)
+    sb3_vec.reset()
+    sb3_vec.env_method("set_lam", 3.0)
+    sb3_vec.step_async(np.array([[PREDICT, 0], [OBSERVE, 0]]))
+    _, rewards, _, _ = sb3_vec.step_wait()
+    np.testing.assert_array_equal(rewards, [1.0 + 3.0, 1.0])
+    assert sb3_vec.env_method("get_wrapper_attr", "lam") == [3.0, 3.0]
+
+
+def test_box_action_goes_through_a_dict():
+    env = OpCostWrapper(SpaceEnv(spaces.Discrete(5), spaces.Box(-1, 1, (2,), np.float32)))
+    env.reset(seed=1)
+    action = {"op": PREDICT, "action": np.array([0.5, -0.5], dtype=np.float32)}
+    obs, *_ = env.step(action)
+    np.testing.assert_array_equal(obs["prev_action"], [0.5, -0.5])
+    assert obs["obs"] == 0 and obs["observed"][0] == 0
+
+
+BAD_ARGUMENTS = [
+    ({"pathways": []}, ValueError, "at least 2"),
+    ({"pathways": [Pathway("observe", 1, 1.0, True)]}, ValueError, "at least 2"),
+    ({"pathways": [Pathway("a", 1, 1.0, False), Pathway("b", 1, 1.0, False)]}, ValueError, "observes=True"),
+    ({"pathways": [Pathway("a", 1, 1.0, True), Pathway("a", 1, 1.0, False)]}, ValueError, "unique"),
+    ({"pathways": "observe"}, TypeError, "sequence of Pathway"),
+    ({"k": 0}, ValueError, "k must be an integer >= 1"),
+    ({"lam": math.nan}, ValueError, "lam must be a finite float"),
+    ({"lam": "high"}, ValueError, "lam must be a finite float"),
+    ({"cost_form": "tax"}, ValueError, "cost_form must be one of ('bonus', 'penalty')"),
+    ({"masked_obs": "noise"}, ValueError, "masked_obs must be one of ('zeros', 'last')"),
+    ({"delay_action": 7}, ValueError, "delay_action must be 'repeat' or an action of the inner action space"),
+]
+
+
+@pytest.mark.parametrize("kwargs, error, message", BAD_ARGUMENTS)
+def test_bad_arguments(kwargs, error, message):
+    with pytest.raises(error, match=message.replace("(", r"\(").replace(")", r"\)")):
+        OpCostWrapper(TickEnv(), **kwargs)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("p", 0, 1.0, True), "time_cost must be an integer >= 1"),
+        (("p", 1.5, 1.0, True), "time_cost must be an integer >= 1"),
+        (("p", True, 1.0, True), "time_cost must be an integer >= 1"),
+        (("p", 1, -1.0, True), "energy_cost must be a finite float >= 0"),
+        (("p", 1, math.nan, True), "energy_cost must be a finite float >= 0"),
+        (("", 1, 1.0, True), "name must be a non-empty str"),
+    ],
+)
+def test_bad_pathway(args, message):
+    with pytest.raises(ValueError, match=message):
+        Pathway(*args)
+
+
+def test_bad_lam_at_run_time():
+    env = tick_env()
+    with pytest.raises(ValueError, match="lam must be a finite float"):
+        env.lam = math.nan
+
+
+@pytest.mark.parametrize("action", [[2, 0], [0, 3], [0], 5, {"op": 0, "action": 0}])
+def test_action_outside_the_space(action):
+    env = tick_env()
+    with pytest.raises(ValueError, match=r"action must lie in the action space MultiDiscrete\(\[2 3\]\)"):
+        env.step(action)
+
+
+def test_observation_keys_that_clash():
+    env = SpaceEnv(spaces.Dict({"observed": spaces.Discrete(2)}), spaces.Discrete(2))
+    with pytest.raises(ValueError, match=r"clash with the keys the wrapper adds"):
+        OpCostWrapper(env)
+
+
+def test_make_wraps_any_id():
+    import opcost_gym
+
+    env = opcost_gym.make("CartPole-v1", k=3, lam=0.25, max_episode_steps=10)
+    assert isinstance(env, OpCostWrapper) and env.lam == 0.25
+    assert env.pathways[0].energy_cost == 3.0
+    env.reset(seed=0)
+    steps = 0
+    truncated = terminated = False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, _ = env.step([PREDICT, 0 if steps % 2 else 1])
+        steps += 1
+    assert steps <= 10
+    registered = opcost_gym.make("OpCost-MiniGrid-MultiRoom-N4-S5-v0", lam=0.5)
+    assert registered.get_wrapper_attr("lam") == 0.5
+
+
+def test_wrapping_gym_make_keeps_the_spec():
+    env = OpCostWrapper(gym.make("CartPole-v1"), k=5)
+    rebuilt = gym.make(env.spec)
+    assert isinstance(rebuilt, OpCostWrapper) and rebuilt.pathways == env.pathways
