@@ -1,0 +1,141 @@
+"""Callbacks for training on an OpCost env.
+
+* ``OpCostMetrics``: logs prediction rate, ``lam``, energy per episode and encoder calls per step.
+* ``BonusSchedule``: keeps ``lam = 0`` until the agent solves the task, then switches it on.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+__all__ = ["OpCostMetrics", "BonusSchedule", "BONUS_METRICS"]
+
+BONUS_METRICS = ("success", "return")
+
+
+class OpCostMetrics(BaseCallback):
+    """Logs under ``opcost/``, once per rollout:
+
+    * ``prediction_rate``: fraction of this rollout's steps that did not observe;
+    * ``episode_prediction_rate`` and ``energy_per_episode``: means over the last ``window`` episodes;
+    * ``lam``: the env's current ``lam``;
+    * ``encoder_calls_per_step``: encoder rows over rows seen by the policy in this rollout (for an
+      ``OpCostPolicy``; the stock LSTM policy encodes every row).
+
+    Success rate is SB3's own ``rollout/success_rate``, read from the wrapper's ``is_success``.
+    """
+
+    def __init__(self, window: int = 100, verbose: int = 0):
+        super().__init__(verbose)
+        self.episode_prediction_rates: deque[float] = deque(maxlen=window)
+        self.episode_energies: deque[float] = deque(maxlen=window)
+        self._observed = 0
+        self._steps = 0
+
+    def _on_rollout_start(self) -> None:
+        self._observed = self._steps = 0
+        if hasattr(self.model.policy, "reset_counters"):
+            self.model.policy.reset_counters()
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            self._observed += int(info["observed"])
+            self._steps += 1
+            episode = info.get("opcost_episode")
+            if episode is not None:
+                self.episode_prediction_rates.append(episode["prediction_rate"])
+                self.episode_energies.append(episode["energy"])
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self._steps:
+            self.logger.record("opcost/prediction_rate", 1.0 - self._observed / self._steps)
+        if self.episode_prediction_rates:
+            self.logger.record("opcost/episode_prediction_rate", float(np.mean(self.episode_prediction_rates)))
+            self.logger.record("opcost/energy_per_episode", float(np.mean(self.episode_energies)))
+        self.logger.record("opcost/lam", float(self.training_env.env_method("get_wrapper_attr", "lam", indices=[0])[0]))
+        policy = self.model.policy
+        if getattr(policy, "rows_seen", 0):
+            self.logger.record("opcost/encoder_calls_per_step", policy.encoder_calls / policy.rows_seen)
+
+
+class BonusSchedule(BaseCallback):
+    """Keeps ``lam = 0`` until the agent can solve the task, then switches it on, as in the paper.
+
+    The bonus starts once the mean of the last ``window`` episodes reaches ``after_success``: their
+    success rate (``metric="success"``, from ``info["is_success"]``) or their return
+    (``metric="return"``, from the ``Monitor``'s ``info["episode"]``). ``after_success=None`` starts it
+    at once. It then rises linearly to ``lam`` over ``ramp_steps`` env steps. ``lam`` is set on every
+    env through ``env_method("set_lam", ...)``; ``opcost/bonus_active`` is logged and ``switched_at``
+    holds the step it came on.
+    """
+
+    def __init__(
+        self,
+        lam: float,
+        after_success: float | None = 0.8,
+        window: int = 100,
+        ramp_steps: int = 0,
+        metric: str = "success",
+        verbose: int = 0,
+    ):
+        super().__init__(verbose)
+        if not np.isfinite(lam) or lam < 0:
+            raise ValueError(f"lam must be a finite float >= 0, actual value: {lam!r}")
+        if after_success is not None and not np.isfinite(after_success):
+            raise ValueError(f"after_success must be a finite float or None, actual value: {after_success!r}")
+        if window < 1 or ramp_steps < 0:
+            raise ValueError(f"window must be >= 1 and ramp_steps >= 0, actual values: {window}, {ramp_steps}")
+        if metric not in BONUS_METRICS:
+            raise ValueError(f"metric must be one of {BONUS_METRICS}, actual value: {metric!r}")
+        self.lam = float(lam)
+        self.after_success = after_success
+        self.ramp_steps = int(ramp_steps)
+        self.metric = metric
+        self.outcomes: deque[float] = deque(maxlen=window)
+        self.switched_at: int | None = None
+        self._applied: float | None = None
+
+    def _on_training_start(self) -> None:
+        if self.after_success is None and self.switched_at is None:
+            self.switched_at = self.num_timesteps
+        self._apply()
+
+    def current_lam(self) -> float:
+        """The ``lam`` the schedule wants now."""
+        if self.switched_at is None:
+            return 0.0
+        if self.ramp_steps == 0:
+            return self.lam
+        return self.lam * min(1.0, (self.num_timesteps - self.switched_at) / self.ramp_steps)
+
+    def _apply(self) -> None:
+        value = self.current_lam()
+        if value != self._applied:
+            self.training_env.env_method("set_lam", value)
+            self._applied = value
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"]):
+            if not done:
+                continue
+            if self.metric == "success" and "is_success" in info:
+                self.outcomes.append(float(info["is_success"]))
+            elif self.metric == "return" and "episode" in info:
+                self.outcomes.append(float(info["episode"]["r"]))
+        if (
+            self.switched_at is None
+            and len(self.outcomes) == self.outcomes.maxlen
+            and np.mean(self.outcomes) >= self.after_success
+        ):
+            self.switched_at = self.num_timesteps
+            if self.verbose:
+                print(f"BonusSchedule: lam switched on at step {self.num_timesteps}")
+        self._apply()
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.logger.record("opcost/bonus_active", float(self.switched_at is not None))

@@ -1,0 +1,380 @@
+"""The observe/predict recurrent policy.
+
+* ``PerceptionEncoder``: ``phi``, one encoder per observation key (grid CNN, pixel CNN, MLP), fused
+  into the latent ``z = tanh(W [features])``.
+* ``OpCostPolicy``: encoder, predictor cell, gate and actor heads and two critics, usable as
+  ``RecurrentPPO(OpCostPolicy, env)`` with stock sb3-contrib.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from stable_baselines3.common.distributions import MultiCategoricalDistribution
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space_channels_first, preprocess_obs
+from torch import nn
+
+from opcost_gym.wrapper import RESERVED_KEYS
+
+__all__ = ["OpCostPolicy", "PerceptionEncoder", "UPDATE_RULES", "StreamOutputs"]
+
+UPDATE_RULES = ("replace", "fused")
+GRID_MAX_SIDE = 16  # images no larger than this a side are symbolic grids (MiniGrid), not pixels
+
+
+def grid_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
+    """The MiniGrid encoder: three 2x2 convolutions and a max-pool, on raw object/colour/state ids."""
+    net = nn.Sequential(
+        nn.Conv2d(channels, 16, 2), nn.ReLU(), nn.MaxPool2d(2),
+        nn.Conv2d(16, 32, 2), nn.ReLU(),
+        nn.Conv2d(32, 64, 2), nn.ReLU(),
+        nn.Flatten(),
+    )
+    with th.no_grad():
+        size = net(th.zeros(1, channels, height, width)).shape[1]
+    return net, size
+
+
+def nature_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
+    """The Nature-DQN encoder for pixels scaled to [0, 1]."""
+    net = nn.Sequential(
+        nn.Conv2d(channels, 32, 8, stride=4), nn.ReLU(),
+        nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
+        nn.Flatten(),
+    )
+    with th.no_grad():
+        size = net(th.zeros(1, channels, height, width)).shape[1]
+    return net, size
+
+
+class _ImageInput(nn.Module):
+    """An image (channels last, or first where SB3's ``VecTransposeImage`` moved them) to the CNN's
+    channels-first float input."""
+
+    def __init__(self, cnn: nn.Module, scale: float, channels_last: bool):
+        super().__init__()
+        self.cnn = cnn
+        self.scale = scale
+        self.channels_last = channels_last
+
+    def forward(self, image: th.Tensor) -> th.Tensor:
+        image = image.float() * self.scale
+        return self.cnn(image.permute(0, 3, 1, 2) if self.channels_last else image)
+
+
+class PerceptionEncoder(nn.Module):
+    """``phi``: encodes the perception keys of an observation into a latent of size ``latent_dim``.
+
+    Each key gets an encoder chosen from its space: a 3-D ``Box`` no larger than 16 a side is a
+    MiniGrid grid (``grid_cnn`` on raw ids), a larger one is pixels (``nature_cnn`` on values / 255),
+    anything else is flattened (Discrete and MultiDiscrete one-hot) through a 64-unit MLP.
+    """
+
+    def __init__(self, observation_space: spaces.Dict, keys: list[str], latent_dim: int):
+        super().__init__()
+        self.observation_space = observation_space
+        self.keys = keys
+        encoders, total = {}, 0
+        for key in keys:
+            space = observation_space[key]
+            if isinstance(space, spaces.Box) and len(space.shape) == 3:
+                channels_last = not is_image_space_channels_first(space)
+                height, width, channels = space.shape if channels_last else np.roll(space.shape, -1)
+                pixels = max(height, width) > GRID_MAX_SIDE
+                cnn, size = (nature_cnn if pixels else grid_cnn)(channels, height, width)
+                encoders[key] = _ImageInput(cnn, 1.0 / 255.0 if pixels else 1.0, channels_last)
+            else:
+                size = 64
+                encoders[key] = nn.Sequential(nn.Linear(spaces.flatdim(space), size), nn.Tanh())
+            total += size
+        self.encoders = nn.ModuleDict(encoders)
+        self.fuse = nn.Sequential(nn.Linear(total, latent_dim), nn.Tanh())
+
+    def forward(self, obs: dict[str, th.Tensor]) -> th.Tensor:
+        features = []
+        for key in self.keys:
+            value = obs[key]
+            if not isinstance(self.encoders[key], _ImageInput):
+                value = preprocess_obs(value, self.observation_space[key]).flatten(1)
+            features.append(self.encoders[key](value))
+        return self.fuse(th.cat(features, dim=1))
+
+
+class StreamOutputs(NamedTuple):
+    """What the two-stream algorithm reads from one pass of the policy."""
+
+    gate_values: th.Tensor
+    ext_values: th.Tensor
+    gate_log_prob: th.Tensor
+    actor_log_prob: th.Tensor
+    gate_entropy: th.Tensor
+    actor_entropy: th.Tensor
+    prediction_loss: th.Tensor
+
+
+def _mlp(in_dim: int, hidden: list[int], out_dim: int, out_gain: float) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for size in hidden:
+        linear = nn.Linear(in_dim, size)
+        nn.init.orthogonal_(linear.weight, gain=np.sqrt(2))
+        nn.init.zeros_(linear.bias)
+        layers += [linear, nn.Tanh()]
+        in_dim = size
+    head = nn.Linear(in_dim, out_dim)
+    nn.init.orthogonal_(head.weight, gain=out_gain)
+    nn.init.zeros_(head.bias)
+    return nn.Sequential(*layers, head)
+
+
+class OpCostPolicy(RecurrentActorCriticPolicy):
+    """The paper's agent: an encoder ``phi``, a predictor ``f(h, a)``, a gate, an actor and critics.
+
+    Each step ``t`` reads the wrapper's observation: ``observed`` (did the chosen pathway observe),
+    ``prev_action`` (``a_{t-1}``) and ``op``. The hidden state is updated by
+
+    * ``"replace"`` (the paper's, default): ``h_t = observed * phi(o_t) + (1 - observed) * f(h_{t-1}, a_{t-1})``;
+    * ``"fused"``: ``h_t = f(h_{t-1}, [observed * phi(o_t), a_{t-1}])``, so observing also passes the cell.
+
+    The predictor's input also holds the one-hot ``op``, which tells several observing pathways apart.
+
+    ``f`` is a GRU cell. The gate (pathway of the next perception) and the actor (env action now) are
+    heads on ``h_t``; ``value_net`` estimates the gate stream's return (the wrapper's scalar reward)
+    and ``ext_value_net`` the actor stream's (``reward_ext``). The encoder runs only on observed rows;
+    ``encoder_calls`` and ``rows_seen`` count them in rollouts and ``predict``.
+
+    The action space must be a ``MultiDiscrete`` made by ``OpCostWrapper`` (pathway first).
+
+    Args:
+        observation_space: The wrapper's ``Dict`` observation space.
+        action_space: The wrapper's ``MultiDiscrete`` action space.
+        lr_schedule: Learning rate schedule.
+        hidden_size: Size of ``h`` (and of ``phi``'s latent).
+        net_arch: Hidden layers of each head.
+        update_rule: ``"replace"`` or ``"fused"``.
+        optimizer_class: Torch optimizer.
+        optimizer_kwargs: Its keyword arguments.
+        use_sde: Must be ``False``; present because ``RecurrentPPO`` passes it.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.MultiDiscrete,
+        lr_schedule,
+        hidden_size: int = 128,
+        net_arch: list[int] | None = None,
+        update_rule: str = "replace",
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        use_sde: bool = False,
+    ):
+        missing = [key for key in RESERVED_KEYS if not isinstance(observation_space, spaces.Dict)
+                   or key not in observation_space.spaces]
+        if missing:
+            raise ValueError(f"observation_space must be an OpCostWrapper's Dict with keys {RESERVED_KEYS}, "
+                             f"missing: {missing}")
+        if not isinstance(action_space, spaces.MultiDiscrete) or action_space.nvec.ndim != 1:
+            raise ValueError(f"action_space must be an OpCostWrapper's MultiDiscrete (pathway first), "
+                             f"actual value: {action_space}")
+        if update_rule not in UPDATE_RULES:
+            raise ValueError(f"update_rule must be one of {UPDATE_RULES}, actual value: {update_rule!r}")
+        if use_sde:
+            raise ValueError("use_sde must be False: OpCostPolicy has discrete actions only")
+        BasePolicy.__init__(
+            self,
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs={"eps": 1e-5} if optimizer_kwargs is None else optimizer_kwargs,
+            normalize_images=False,
+        )
+        self.hidden_size = hidden_size
+        self.net_arch = [64] if net_arch is None else list(net_arch)
+        self.update_rule = update_rule
+        self.lstm_hidden_state_shape = (1, 1, hidden_size)
+
+        self.perception_keys = [key for key in observation_space.spaces if key not in RESERVED_KEYS]
+        self.encoder = PerceptionEncoder(observation_space, self.perception_keys, hidden_size)
+        n_pathways = int(action_space.nvec[0])
+        self.action_dim = spaces.flatdim(observation_space["prev_action"])
+        fused_input = hidden_size if update_rule == "fused" else 0
+        self.predictor = nn.GRUCell(fused_input + self.action_dim + n_pathways, hidden_size)
+        self.gate_net = _mlp(hidden_size, self.net_arch, n_pathways, 0.01)
+        self.actor_net = _mlp(hidden_size, self.net_arch, int(action_space.nvec[1:].sum()), 0.01)
+        self.value_net = _mlp(hidden_size, self.net_arch, 1, 1.0)
+        self.ext_value_net = _mlp(hidden_size, self.net_arch, 1, 1.0)
+        self.action_dist = MultiCategoricalDistribution(list(action_space.nvec))
+        self.encoder_calls = 0
+        self.rows_seen = 0
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    @property
+    def lstm_actor(self) -> SimpleNamespace:
+        """The recurrent state's shape, read by ``RecurrentPPO`` to size its buffers."""
+        return SimpleNamespace(num_layers=1, hidden_size=self.hidden_size)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super(RecurrentActorCriticPolicy, self)._get_constructor_parameters()
+        data.update(
+            lr_schedule=self._dummy_schedule,
+            hidden_size=self.hidden_size,
+            net_arch=self.net_arch,
+            update_rule=self.update_rule,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+        )
+        data.pop("normalize_images", None)
+        return data
+
+    @staticmethod
+    def _dummy_schedule(progress_remaining: float) -> float:
+        return 0.0
+
+    def reset_counters(self) -> None:
+        """Zeroes ``encoder_calls`` and ``rows_seen``."""
+        self.encoder_calls = 0
+        self.rows_seen = 0
+
+    # ---------------------------------------------------------------- the recurrence
+    def unroll(
+        self,
+        obs: dict[str, th.Tensor],
+        hidden: th.Tensor,
+        episode_starts: th.Tensor,
+        count: bool = False,
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Runs the update rule over a batch of sequences.
+
+        ``obs`` rows are sequence-major: ``n_seq = hidden.shape[1]`` sequences of equal length. The
+        encoder runs only on observed rows. Returns the hidden state of every row ``(rows, H)``, the
+        last one ``(1, n_seq, H)``, and the latent-prediction loss: with the replace rule, the mean
+        squared error of ``f(h_{t-1}, a_{t-1})`` against the stop-gradient ``phi(o_t)`` on observed
+        rows that do not start an episode (0 where there are none, and under the fused rule, whose
+        cell sees ``phi(o_t)``).
+        """
+        observed = obs["observed"].float().reshape(-1, 1)
+        rows = observed.shape[0]
+        n_seq = hidden.shape[1]
+        steps = rows // n_seq
+
+        z = th.zeros(rows, self.hidden_size, device=observed.device)
+        observed_rows = observed[:, 0].nonzero(as_tuple=True)[0]
+        if len(observed_rows):
+            z[observed_rows] = self.encoder({key: obs[key][observed_rows] for key in self.perception_keys})
+        if count:
+            self.encoder_calls += len(observed_rows)
+            self.rows_seen += rows
+
+        prev_action = preprocess_obs(obs["prev_action"], self.observation_space["prev_action"]).reshape(rows, -1)
+        op = preprocess_obs(obs["op"], self.observation_space["op"]).reshape(rows, -1)
+        cell_input = th.cat([prev_action, op] if self.update_rule == "replace" else [z, prev_action, op], dim=1)
+
+        def by_step(x: th.Tensor) -> th.Tensor:  # (n_seq * steps, d) -> (steps, n_seq, d)
+            return x.reshape(n_seq, steps, -1).transpose(0, 1)
+
+        cell_input, z_steps, observed_steps = by_step(cell_input), by_step(z), by_step(observed)
+        keep = 1.0 - by_step(episode_starts.float().reshape(-1, 1))
+        h = hidden[0]
+        outputs, predictions = [], []
+        for t in range(steps):
+            h = h * keep[t]
+            predicted = self.predictor(cell_input[t], h)
+            if self.update_rule == "replace":
+                h = observed_steps[t] * z_steps[t] + (1.0 - observed_steps[t]) * predicted
+            else:
+                h = predicted
+            outputs.append(h)
+            predictions.append(predicted)
+        latent = th.stack(outputs).transpose(0, 1).reshape(rows, self.hidden_size)
+
+        target_rows = (observed_steps * keep).transpose(0, 1).reshape(rows)
+        if self.update_rule == "replace" and target_rows.sum() > 0:
+            predicted_all = th.stack(predictions).transpose(0, 1).reshape(rows, self.hidden_size)
+            error = ((predicted_all - z.detach()) ** 2).mean(dim=1)
+            prediction_loss = (error * target_rows).sum() / target_rows.sum()
+        else:
+            prediction_loss = th.zeros((), device=observed.device)
+        return latent, h.unsqueeze(0), prediction_loss
+
+    def _distribution(self, latent: th.Tensor) -> MultiCategoricalDistribution:
+        logits = th.cat([self.gate_net(latent), self.actor_net(latent)], dim=1)
+        return self.action_dist.proba_distribution(action_logits=logits)
+
+    @staticmethod
+    def _states(hidden: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        # RecurrentPPO keeps (hidden, cell) pairs; the GRU has no cell state, so the second is zeros.
+        return hidden, th.zeros_like(hidden)
+
+    # ---------------------------------------------------------------- RecurrentPPO's interface
+    def forward(self, obs, lstm_states: RNNStates, episode_starts: th.Tensor, deterministic: bool = False):
+        latent, hidden, _ = self.unroll(obs, lstm_states.pi[0], episode_starts, count=True)
+        distribution = self._distribution(latent)
+        actions = distribution.get_actions(deterministic=deterministic)
+        states = self._states(hidden)
+        return actions, self.value_net(latent), distribution.log_prob(actions), RNNStates(states, states)
+
+    def get_distribution(self, obs, lstm_states, episode_starts):
+        latent, hidden, _ = self.unroll(obs, lstm_states[0], episode_starts, count=True)
+        return self._distribution(latent), self._states(hidden)
+
+    def predict_values(self, obs, lstm_states, episode_starts) -> th.Tensor:
+        latent, _, _ = self.unroll(obs, lstm_states[0], episode_starts)
+        return self.value_net(latent)
+
+    def evaluate_actions(self, obs, actions: th.Tensor, lstm_states: RNNStates, episode_starts: th.Tensor):
+        latent, _, _ = self.unroll(obs, lstm_states.pi[0], episode_starts)
+        distribution = self._distribution(latent)
+        return self.value_net(latent), distribution.log_prob(actions), distribution.entropy()
+
+    # ---------------------------------------------------------------- the two streams
+    def stream_values(self, obs, hidden: th.Tensor, episode_starts: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Gate-stream and actor-stream values, each ``(rows,)``."""
+        latent, _, _ = self.unroll(obs, hidden, episode_starts)
+        return self.value_net(latent).flatten(), self.ext_value_net(latent).flatten()
+
+    def forward_streams(self, obs, hidden: th.Tensor, episode_starts: th.Tensor):
+        """One rollout step: actions, both streams' values and log-probabilities, the new hidden state."""
+        latent, new_hidden, _ = self.unroll(obs, hidden, episode_starts, count=True)
+        distribution = self._distribution(latent)
+        actions = distribution.get_actions()
+        gate_log_prob, actor_log_prob = self._split_log_prob(distribution, actions)
+        return (
+            actions,
+            self.value_net(latent).flatten(),
+            self.ext_value_net(latent).flatten(),
+            gate_log_prob,
+            actor_log_prob,
+            new_hidden,
+        )
+
+    def evaluate_streams(self, obs, actions: th.Tensor, hidden: th.Tensor, episode_starts: th.Tensor) -> StreamOutputs:
+        """Both streams' values, each head's log-probability and entropy of ``actions``, and the
+        latent-prediction loss."""
+        latent, _, prediction_loss = self.unroll(obs, hidden, episode_starts)
+        distribution = self._distribution(latent)
+        gate_log_prob, actor_log_prob = self._split_log_prob(distribution, actions)
+        entropies = th.stack([d.entropy() for d in distribution.distribution], dim=1)
+        return StreamOutputs(
+            gate_values=self.value_net(latent).flatten(),
+            ext_values=self.ext_value_net(latent).flatten(),
+            gate_log_prob=gate_log_prob,
+            actor_log_prob=actor_log_prob,
+            gate_entropy=entropies[:, 0],
+            actor_entropy=entropies[:, 1:].sum(dim=1),
+            prediction_loss=prediction_loss,
+        )
+
+    @staticmethod
+    def _split_log_prob(distribution: MultiCategoricalDistribution, actions: th.Tensor):
+        per_head = th.stack(
+            [d.log_prob(a) for d, a in zip(distribution.distribution, th.unbind(actions.long(), dim=1))], dim=1
+        )
+        return per_head[:, 0], per_head[:, 1:].sum(dim=1)

@@ -1,0 +1,288 @@
+"""Two-stream PPO: the actor learns from ``reward_ext``, the gate from ``reward_ext + lam * reward_ops``.
+
+* ``gae``: generalised advantage estimation over a rollout, for either stream.
+* ``TwoStreamRolloutBuffer``: sb3-contrib's recurrent Dict buffer plus the actor stream and per-head
+  log-probabilities.
+* ``OpCostPPO``: a ``RecurrentPPO`` whose policy is an ``OpCostPolicy``.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
+from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from stable_baselines3.common.utils import obs_as_tensor
+
+from opcost_gym.sb3.callbacks import OpCostMetrics
+from opcost_gym.sb3.policy import OpCostPolicy
+
+__all__ = ["OpCostPPO", "TwoStreamRolloutBuffer", "gae"]
+
+
+def gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    episode_starts: np.ndarray,
+    last_values: np.ndarray,
+    dones: np.ndarray,
+    gamma: float,
+    gae_lambda: float,
+) -> np.ndarray:
+    """Advantages ``(steps, n_envs)`` by GAE, as in SB3's ``RolloutBuffer``; ``episode_starts[t]``
+    marks that step ``t`` begins an episode, ``dones`` that the step after the rollout does."""
+    advantages = np.zeros_like(rewards)
+    last_gae = np.zeros_like(last_values)
+    for step in reversed(range(len(rewards))):
+        if step == len(rewards) - 1:
+            next_non_terminal, next_values = 1.0 - dones.astype(np.float32), last_values
+        else:
+            next_non_terminal, next_values = 1.0 - episode_starts[step + 1], values[step + 1]
+        delta = rewards[step] + gamma * next_values * next_non_terminal - values[step]
+        last_gae = delta + gamma * gae_lambda * next_non_terminal * last_gae
+        advantages[step] = last_gae
+    return advantages
+
+
+class TwoStreamSamples(NamedTuple):
+    observations: dict
+    actions: th.Tensor
+    old_values: th.Tensor
+    old_log_prob: th.Tensor
+    advantages: th.Tensor
+    returns: th.Tensor
+    lstm_states: RNNStates
+    episode_starts: th.Tensor
+    mask: th.Tensor
+    ext_advantages: th.Tensor
+    ext_returns: th.Tensor
+    old_gate_log_prob: th.Tensor
+    old_actor_log_prob: th.Tensor
+
+
+class TwoStreamRolloutBuffer(RecurrentDictRolloutBuffer):
+    """The base arrays (``rewards``, ``values``, ``returns``, ``advantages``) hold the gate stream; the
+    ``ext_*`` arrays the actor stream."""
+
+    STREAM_ARRAYS = ("ext_rewards", "ext_values", "ext_returns", "ext_advantages", "gate_log_probs", "actor_log_probs")
+
+    def reset(self):
+        super().reset()
+        for name in self.STREAM_ARRAYS:
+            setattr(self, name, np.zeros((self.buffer_size, self.n_envs), dtype=np.float32))
+
+    def add(self, *args, ext_reward, ext_value, gate_log_prob, actor_log_prob, **kwargs) -> None:
+        self.ext_rewards[self.pos] = ext_reward
+        self.ext_values[self.pos] = ext_value.cpu().numpy()
+        self.gate_log_probs[self.pos] = gate_log_prob.cpu().numpy()
+        self.actor_log_probs[self.pos] = actor_log_prob.cpu().numpy()
+        super().add(*args, **kwargs)
+
+    def compute_returns_and_advantage(self, last_values: th.Tensor, dones: np.ndarray, last_ext_values: th.Tensor):
+        for prefix, rewards, values, last in (
+            ("", self.rewards, self.values, last_values),
+            ("ext_", self.ext_rewards, self.ext_values, last_ext_values),
+        ):
+            advantages = gae(
+                rewards, values, self.episode_starts, last.cpu().numpy().flatten(), dones, self.gamma, self.gae_lambda
+            )
+            setattr(self, f"{prefix}advantages", advantages)
+            setattr(self, f"{prefix}returns", advantages + values)
+
+    def get(self, batch_size: int | None = None):
+        if not self.generator_ready:
+            for name in self.STREAM_ARRAYS:
+                setattr(self, name, self.swap_and_flatten(getattr(self, name)))
+        yield from super().get(batch_size)
+
+    def _get_samples(self, batch_inds, env_change, env=None) -> TwoStreamSamples:
+        samples = super()._get_samples(batch_inds, env_change, env)
+        return TwoStreamSamples(
+            *samples,
+            ext_advantages=self.pad_and_flatten(self.ext_advantages[batch_inds]),
+            ext_returns=self.pad_and_flatten(self.ext_returns[batch_inds]),
+            old_gate_log_prob=self.pad_and_flatten(self.gate_log_probs[batch_inds]),
+            old_actor_log_prob=self.pad_and_flatten(self.actor_log_probs[batch_inds]),
+        )
+
+
+def _masked_mean(values: th.Tensor, mask: th.Tensor) -> th.Tensor:
+    return values[mask].mean()
+
+
+def _clipped_surrogate(log_prob, old_log_prob, advantages, mask, clip_range, normalize):
+    if normalize:
+        advantages = (advantages - advantages[mask].mean()) / (advantages[mask].std() + 1e-8)
+    ratio = th.exp(log_prob - old_log_prob)
+    loss = -_masked_mean(th.min(advantages * ratio, advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)), mask)
+    clip_fraction = _masked_mean((th.abs(ratio - 1) > clip_range).float(), mask)
+    return loss, clip_fraction
+
+
+class OpCostPPO(RecurrentPPO):
+    """``RecurrentPPO`` with the paper's two reward streams, for an ``OpCostPolicy`` on an
+    ``OpCostWrapper`` env.
+
+    The actor's advantage comes from ``info["reward_ext"]`` and its value head ``ext_value_net``; the
+    gate's from the env's reward (``reward_ext + lam * reward_ops``) and ``value_net``. Each head is
+    clipped on its own log-probability ratio. ``ent_coef`` weighs the actor's entropy and
+    ``gate_ent_coef`` the gate's. ``prediction_coef`` weighs the optional latent-prediction loss
+    (replace rule only; off by default, as the paper trains the predictor through return only).
+    ``OpCostMetrics`` is always among the callbacks. Other arguments are ``RecurrentPPO``'s.
+
+    Example:
+        >>> import opcost_gym
+        >>> from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
+        >>> model = OpCostPPO(OpCostPolicy, "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", n_steps=16, batch_size=16)
+        >>> model = model.learn(32)
+    """
+
+    def __init__(self, policy, env, *args, gate_ent_coef: float = 0.01, prediction_coef: float = 0.0, **kwargs):
+        for name, value in (("gate_ent_coef", gate_ent_coef), ("prediction_coef", prediction_coef)):
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite float >= 0, actual value: {value!r}")
+        if kwargs.get("clip_range_vf") is not None:
+            raise ValueError("clip_range_vf must be None: OpCostPPO does not clip its value heads")
+        self.gate_ent_coef = float(gate_ent_coef)
+        self.prediction_coef = float(prediction_coef)
+        super().__init__(policy, env, *args, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if not isinstance(self.policy, OpCostPolicy):
+            raise TypeError(f"policy must be OpCostPolicy (or a subclass), actual value: {type(self.policy).__name__}")
+        if self.prediction_coef and self.policy.update_rule != "replace":
+            raise ValueError("prediction_coef needs update_rule='replace': the fused cell sees the encoding it predicts")
+        self.rollout_buffer = TwoStreamRolloutBuffer(
+            self.n_steps,
+            self.observation_space,
+            self.action_space,
+            (self.n_steps, 1, self.n_envs, self.policy.hidden_size),
+            self.device,
+            gamma=self.gamma,
+            gae_lambda=self.gae_lambda,
+            n_envs=self.n_envs,
+        )
+
+    def learn(self, total_timesteps: int, callback=None, **kwargs):
+        extra = callback if isinstance(callback, list) else [] if callback is None else [callback]
+        return super().learn(total_timesteps, callback=[OpCostMetrics(), *extra], **kwargs)
+
+    def collect_rollouts(self, env, callback, rollout_buffer: TwoStreamRolloutBuffer, n_rollout_steps: int) -> bool:
+        self.policy.set_training_mode(False)
+        rollout_buffer.reset()
+        callback.on_rollout_start()
+        hidden = self._last_lstm_states.pi[0]
+        for _ in range(n_rollout_steps):
+            with th.no_grad():
+                obs_tensor = obs_as_tensor(self._last_obs, self.device)
+                episode_starts = th.tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
+                actions, gate_values, ext_values, gate_log_prob, actor_log_prob, hidden = self.policy.forward_streams(
+                    obs_tensor, hidden, episode_starts
+                )
+            actions = actions.cpu().numpy()
+            new_obs, rewards, dones, infos = env.step(actions)
+            self.num_timesteps += env.num_envs
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, dones)
+            ext_rewards = np.array([info["reward_ext"] for info in infos], dtype=np.float32)
+            for idx, done in enumerate(dones):
+                if done and infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated"):
+                    terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
+                    with th.no_grad():
+                        gate_value, ext_value = self.policy.stream_values(
+                            terminal_obs, hidden[:, idx : idx + 1].contiguous(), th.zeros(1, device=self.device)
+                        )
+                    rewards[idx] += self.gamma * gate_value.item()
+                    ext_rewards[idx] += self.gamma * ext_value.item()
+            rollout_buffer.add(
+                self._last_obs,
+                actions,
+                rewards,
+                self._last_episode_starts,
+                gate_values,
+                gate_log_prob + actor_log_prob,
+                lstm_states=self._last_lstm_states,
+                ext_reward=ext_rewards,
+                ext_value=ext_values,
+                gate_log_prob=gate_log_prob,
+                actor_log_prob=actor_log_prob,
+            )
+            self._last_obs = new_obs
+            self._last_episode_starts = dones
+            states = self.policy._states(hidden)
+            self._last_lstm_states = RNNStates(states, states)
+
+        with th.no_grad():
+            gate_values, ext_values = self.policy.stream_values(
+                obs_as_tensor(new_obs, self.device), hidden, th.tensor(dones, dtype=th.float32, device=self.device)
+            )
+        rollout_buffer.compute_returns_and_advantage(gate_values, dones, ext_values)
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def train(self) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)
+        logs: dict[str, list[float]] = defaultdict(list)
+        continue_training = True
+        for _ in range(self.n_epochs):
+            for data in self.rollout_buffer.get(self.batch_size):
+                mask = data.mask > 1e-8
+                out = self.policy.evaluate_streams(
+                    data.observations, data.actions, data.lstm_states.pi[0], data.episode_starts
+                )
+                actor_loss, actor_clip = _clipped_surrogate(
+                    out.actor_log_prob, data.old_actor_log_prob, data.ext_advantages, mask, clip_range,
+                    self.normalize_advantage,
+                )
+                gate_loss, gate_clip = _clipped_surrogate(
+                    out.gate_log_prob, data.old_gate_log_prob, data.advantages, mask, clip_range,
+                    self.normalize_advantage,
+                )
+                gate_value_loss = _masked_mean((data.returns - out.gate_values) ** 2, mask)
+                ext_value_loss = _masked_mean((data.ext_returns - out.ext_values) ** 2, mask)
+                actor_entropy = _masked_mean(out.actor_entropy, mask)
+                gate_entropy = _masked_mean(out.gate_entropy, mask)
+                loss = (
+                    actor_loss
+                    + gate_loss
+                    + self.vf_coef * (gate_value_loss + ext_value_loss)
+                    - self.ent_coef * actor_entropy
+                    - self.gate_ent_coef * gate_entropy
+                    + self.prediction_coef * out.prediction_loss
+                )
+                with th.no_grad():
+                    log_ratio = out.gate_log_prob + out.actor_log_prob - data.old_log_prob
+                    approx_kl = _masked_mean((th.exp(log_ratio) - 1) - log_ratio, mask).item()
+                for key, value in (
+                    ("actor_policy_loss", actor_loss), ("gate_policy_loss", gate_loss),
+                    ("actor_value_loss", ext_value_loss), ("gate_value_loss", gate_value_loss),
+                    ("actor_entropy", actor_entropy), ("gate_entropy", gate_entropy),
+                    ("actor_clip_fraction", actor_clip), ("gate_clip_fraction", gate_clip),
+                    ("prediction_loss", out.prediction_loss), ("approx_kl", approx_kl),
+                ):
+                    logs[key].append(value.item() if isinstance(value, th.Tensor) else value)
+                if self.target_kl is not None and approx_kl > 1.5 * self.target_kl:
+                    continue_training = False
+                    break
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+        for key, values in logs.items():
+            self.logger.record(f"train/{key}", np.mean(values))
+        self.logger.record("train/loss", loss.item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
