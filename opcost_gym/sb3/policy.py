@@ -98,12 +98,14 @@ class PerceptionEncoder(nn.Module):
         self.encoders = nn.ModuleDict(encoders)
         self.fuse = nn.Sequential(nn.Linear(total, latent_dim), nn.Tanh())
 
-    def forward(self, obs: dict[str, th.Tensor]) -> th.Tensor:
+    def forward(self, obs: dict[str, th.Tensor], preprocessed: bool = False) -> th.Tensor:
+        """Encodes raw observations, or ones SB3's ``preprocess_obs`` already one-hot encoded (with
+        images left unscaled) where ``preprocessed``."""
         features = []
         for key in self.keys:
             value = obs[key]
             if not isinstance(self.encoders[key], _ImageInput):
-                value = preprocess_obs(value, self.observation_space[key]).flatten(1)
+                value = (value if preprocessed else preprocess_obs(value, self.observation_space[key])).flatten(1)
             features.append(self.encoders[key](value))
         return self.fuse(th.cat(features, dim=1))
 
@@ -222,7 +224,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         return SimpleNamespace(num_layers=1, hidden_size=self.hidden_size)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super(RecurrentActorCriticPolicy, self)._get_constructor_parameters()
+        data = BasePolicy._get_constructor_parameters(self)
         data.update(
             lr_schedule=self._dummy_schedule,
             hidden_size=self.hidden_size,

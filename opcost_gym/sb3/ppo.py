@@ -268,7 +268,7 @@ class OpCostPPO(RecurrentPPO):
                     ("actor_value_loss", ext_value_loss), ("gate_value_loss", gate_value_loss),
                     ("actor_entropy", actor_entropy), ("gate_entropy", gate_entropy),
                     ("actor_clip_fraction", actor_clip), ("gate_clip_fraction", gate_clip),
-                    ("prediction_loss", out.prediction_loss), ("approx_kl", approx_kl),
+                    ("prediction_loss", out.prediction_loss), ("approx_kl", approx_kl), ("loss", loss),
                 ):
                     logs[key].append(value.item() if isinstance(value, th.Tensor) else value)
                 if self.target_kl is not None and approx_kl > 1.5 * self.target_kl:
@@ -283,6 +283,5 @@ class OpCostPPO(RecurrentPPO):
                 break
         for key, values in logs.items():
             self.logger.record(f"train/{key}", np.mean(values))
-        self.logger.record("train/loss", loss.item())
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/clip_range", clip_range)

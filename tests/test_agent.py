@@ -1,0 +1,323 @@
+"""OpCostPolicy, OpCostPPO and the callbacks."""
+
+import csv
+from types import SimpleNamespace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import opcost_gym
+from opcost_gym import OpCostWrapper
+from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy, OpCostPPO
+from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer, gae
+from tests.envs import TickEnv
+
+REGISTERED_IDS = sorted(
+    env_id for env_id, spec in gym.registry.items() if str(spec.entry_point).startswith("opcost_gym")
+)
+SMALL = dict(n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
+
+
+def tick_vec_env(n_envs: int = 2, **wrapper_kwargs) -> DummyVecEnv:
+    return DummyVecEnv([lambda: OpCostWrapper(TickEnv(terminate_at=7), **wrapper_kwargs)] * n_envs)
+
+
+@pytest.mark.parametrize("algo", [RecurrentPPO, OpCostPPO])
+@pytest.mark.parametrize("env_id", REGISTERED_IDS)
+def test_learn_smoke(env_id, algo):
+    env = make_vec_env(env_id, n_envs=2, seed=0)
+    model = algo(OpCostPolicy, env, policy_kwargs=dict(hidden_size=32), **SMALL)
+    model.learn(96)
+    assert model.num_timesteps == 96
+
+
+def make_policy(**kwargs) -> OpCostPolicy:
+    env = OpCostWrapper(TickEnv())
+    th.manual_seed(0)
+    return OpCostPolicy(env.observation_space, env.action_space, lambda _: 1e-3, hidden_size=8, **kwargs)
+
+
+def batch(observed, prev_action, tick=(3.0,)):
+    rows = len(observed)
+    return {
+        "obs": th.tensor([[t, 1.0] for t in (tick * rows)[:rows]]),
+        "observed": th.tensor(observed, dtype=th.float32).reshape(rows, 1),
+        "op": th.tensor([0 if o else 1 for o in observed]),
+        "prev_action": th.tensor(prev_action),
+    }
+
+
+def count_encoder_rows(policy: OpCostPolicy) -> list[int]:
+    rows: list[int] = []
+    policy.encoder.register_forward_hook(lambda module, args, output: rows.append(output.shape[0]))
+    return rows
+
+
+def predictor_input(prev_action: int, op: int) -> th.Tensor:
+    return th.cat([th.nn.functional.one_hot(th.tensor([prev_action]), 3), th.nn.functional.one_hot(th.tensor([op]), 2)], 1).float()
+
+
+def test_predicted_step_uses_the_predictor_and_never_the_encoder():
+    policy = make_policy()
+    encoder_rows = count_encoder_rows(policy)
+    hidden = th.randn(1, 1, 8)
+    with th.no_grad():
+        latent, new_hidden, _ = policy.unroll(batch([0], [2]), hidden, th.zeros(1), count=True)
+        expected = policy.predictor(predictor_input(2, 1), hidden[0])
+    th.testing.assert_close(latent, expected)
+    th.testing.assert_close(new_hidden[0], expected)
+    assert encoder_rows == [] and policy.encoder_calls == 0 and policy.rows_seen == 1
+
+
+def test_observed_step_uses_the_encoder():
+    policy = make_policy()
+    encoder_rows = count_encoder_rows(policy)
+    obs = batch([1], [2])
+    with th.no_grad():
+        latent, _, _ = policy.unroll(obs, th.randn(1, 1, 8), th.zeros(1), count=True)
+        expected = policy.encoder({"obs": obs["obs"]})
+    th.testing.assert_close(latent, expected)
+    assert encoder_rows == [1, 1] and policy.encoder_calls == 1  # the unroll, then the check above
+
+
+def test_mixed_batch_encodes_only_observed_rows():
+    policy = make_policy()
+    encoder_rows = count_encoder_rows(policy)
+    with th.no_grad():
+        policy.unroll(batch([1, 0, 0, 1, 0], [0, 1, 2, 0, 1]), th.zeros(1, 5, 8), th.zeros(5), count=True)
+    assert encoder_rows == [2] and policy.encoder_calls == 2 and policy.rows_seen == 5
+
+
+def test_episode_start_resets_the_hidden_state():
+    policy = make_policy()
+    with th.no_grad():
+        latent, _, _ = policy.unroll(batch([0], [1]), th.randn(1, 1, 8), th.ones(1))
+        expected = policy.predictor(predictor_input(1, 1), th.zeros(1, 8))
+    th.testing.assert_close(latent, expected)
+
+
+def test_sequences_unroll_in_order():
+    policy = make_policy()
+    # two sequences of three steps, sequence-major: observe, predict, predict
+    obs = batch([1, 0, 0, 1, 0, 0], [0, 1, 2, 0, 2, 2])
+    with th.no_grad():
+        latent, last, _ = policy.unroll(obs, th.zeros(1, 2, 8), th.zeros(6))
+        z = policy.encoder({"obs": obs["obs"][:1]})
+        h1 = policy.predictor(predictor_input(1, 1), z)
+        h2 = policy.predictor(predictor_input(2, 1), h1)
+    th.testing.assert_close(latent[:3], th.cat([z, h1, h2]))
+    th.testing.assert_close(last[0, 0], h2[0])
+
+
+def test_fused_rule_passes_observations_through_the_cell():
+    policy = make_policy(update_rule="fused")
+    obs = batch([1], [2])
+    hidden = th.randn(1, 1, 8)
+    with th.no_grad():
+        latent, _, _ = policy.unroll(obs, hidden, th.zeros(1))
+        z = policy.encoder({"obs": obs["obs"]})
+        expected = policy.predictor(th.cat([z, predictor_input(2, 0)], 1), hidden[0])
+    th.testing.assert_close(latent, expected)
+
+
+def test_prediction_loss_compares_the_predictor_with_the_encoding():
+    policy = make_policy()
+    obs = batch([1, 1], [0, 2])
+    with th.no_grad():
+        _, _, loss = policy.unroll(obs, th.zeros(1, 1, 8), th.tensor([1.0, 0.0]))  # row 0 starts an episode
+        z = policy.encoder({"obs": obs["obs"]})
+        predicted = policy.predictor(predictor_input(2, 0), z[:1])
+    th.testing.assert_close(loss, ((predicted - z[1:]) ** 2).mean())
+
+
+@pytest.mark.parametrize("algo", [RecurrentPPO, OpCostPPO])
+def test_encoder_calls_equal_observed_rows_in_a_rollout(algo):
+    model = algo(OpCostPolicy, make_vec_env("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", n_envs=4, seed=0),
+                 policy_kwargs=dict(hidden_size=16), **SMALL)
+    model.learn(64, callback=[OpCostMetrics()] if algo is RecurrentPPO else None)
+    observed_rows = int(model.rollout_buffer.observations["observed"].sum())
+    assert 0 < observed_rows < 64
+    assert model.policy.encoder_calls == observed_rows and model.policy.rows_seen == 64
+
+
+def test_gae_matches_a_hand_computation():
+    rewards = np.array([[1.0], [0.0], [2.0]], dtype=np.float32)
+    values = np.array([[0.5], [1.0], [0.2]], dtype=np.float32)
+    starts = np.array([[1.0], [0.0], [1.0]], dtype=np.float32)  # a new episode begins at step 2
+    gamma, lam = 0.9, 0.5
+    last_values, dones = np.array([4.0], dtype=np.float32), np.array([False])
+    delta2 = 2.0 + gamma * 4.0 - 0.2
+    delta1 = 0.0 + 0.0 - 1.0  # step 2 starts an episode: no bootstrap across it
+    delta0 = 1.0 + gamma * 1.0 - 0.5
+    adv2, adv1 = delta2, delta1
+    adv0 = delta0 + gamma * lam * adv1
+    np.testing.assert_allclose(gae(rewards, values, starts, last_values, dones, gamma, lam)[:, 0], [adv0, adv1, adv2], rtol=1e-6)
+
+
+def test_two_stream_buffer_returns_and_advantages():
+    env = OpCostWrapper(TickEnv())
+    buffer = TwoStreamRolloutBuffer(2, env.observation_space, env.action_space, (2, 1, 1, 4), "cpu", gamma=0.5, gae_lambda=1.0)
+    obs = {key: np.expand_dims(value, 0) for key, value in env.reset(seed=0)[0].items()}
+    zeros = th.zeros((1, 4))
+    states = ((zeros[None], zeros[None]), (zeros[None], zeros[None]))
+    from sb3_contrib.common.recurrent.type_aliases import RNNStates
+
+    for step, (reward, reward_ext) in enumerate([(1.5, 1.0), (2.5, 2.0)]):
+        buffer.add(obs, np.array([[1, 0]]), np.array([reward]), np.array([step == 0]), th.tensor([0.1]), th.tensor([-1.0]),
+                   lstm_states=RNNStates(*states), ext_reward=np.array([reward_ext]), ext_value=th.tensor([0.3]),
+                   gate_log_prob=th.tensor([-0.4]), actor_log_prob=th.tensor([-0.6]))
+    buffer.compute_returns_and_advantage(th.tensor([1.0]), np.array([True]), th.tensor([2.0]))
+    np.testing.assert_allclose(buffer.returns[:, 0], [1.5 + 0.5 * 2.5, 2.5])
+    np.testing.assert_allclose(buffer.ext_returns[:, 0], [1.0 + 0.5 * 2.0, 2.0])
+    np.testing.assert_allclose(buffer.advantages[:, 0], buffer.returns[:, 0] - 0.1, rtol=1e-6)
+    np.testing.assert_allclose(buffer.ext_advantages[:, 0], buffer.ext_returns[:, 0] - 0.3, rtol=1e-6)
+    sample = next(buffer.get())
+    th.testing.assert_close(sample.old_gate_log_prob, th.tensor([-0.4, -0.4]))
+    th.testing.assert_close(sample.old_actor_log_prob, th.tensor([-0.6, -0.6]))
+
+
+def test_with_lam_zero_the_gate_stream_equals_the_actor_stream():
+    model = OpCostPPO(OpCostPolicy, tick_vec_env(lam=0.0), policy_kwargs=dict(hidden_size=8), **SMALL)
+    model.policy.ext_value_net.load_state_dict(model.policy.value_net.state_dict())
+    model.n_epochs = 0  # keep the rollout buffer as collected
+    model.learn(32)
+    buffer = model.rollout_buffer
+    np.testing.assert_array_equal(buffer.rewards, buffer.ext_rewards)
+    np.testing.assert_array_equal(buffer.advantages, buffer.ext_advantages)
+    model_lam = OpCostPPO(OpCostPolicy, tick_vec_env(lam=0.5), policy_kwargs=dict(hidden_size=8), **SMALL)
+    model_lam.n_epochs = 0
+    model_lam.learn(32)
+    assert not np.array_equal(model_lam.rollout_buffer.rewards, model_lam.rollout_buffer.ext_rewards)
+
+
+@pytest.mark.parametrize("algo", [RecurrentPPO, OpCostPPO])
+def test_training_twice_with_the_same_seed_gives_the_same_parameters(algo):
+    params = []
+    for _ in range(2):
+        model = algo(OpCostPolicy, make_vec_env("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", n_envs=2, seed=0),
+                     policy_kwargs=dict(hidden_size=16), **SMALL)
+        model.learn(64)
+        params.append(model.policy.state_dict())
+    for key in params[0]:
+        th.testing.assert_close(params[0][key], params[1][key])
+
+
+def test_save_and_load_give_the_same_actions(tmp_path):
+    env = make_vec_env("OpCost-MiniGrid-MultiRoom-N4-S5-v0", n_envs=2, seed=0)
+    model = OpCostPPO(OpCostPolicy, env, policy_kwargs=dict(hidden_size=16, update_rule="fused"), **SMALL)
+    model.learn(32)
+    model.save(tmp_path / "model.zip")
+    loaded = OpCostPPO.load(tmp_path / "model.zip", device="cpu")
+    assert loaded.policy.update_rule == "fused" and loaded.gate_ent_coef == model.gate_ent_coef
+    obs = env.reset()
+    state, loaded_state = None, None
+    starts = np.ones(2, dtype=bool)
+    for _ in range(5):
+        action, state = model.predict(obs, state, starts, deterministic=True)
+        loaded_action, loaded_state = loaded.predict(obs, loaded_state, starts, deterministic=True)
+        np.testing.assert_array_equal(action, loaded_action)
+        np.testing.assert_allclose(state[0], loaded_state[0])
+        obs, _, dones, _ = env.step(action)
+        starts = dones
+    policy_path = tmp_path / "policy.pt"
+    model.policy.save(policy_path)
+    assert isinstance(OpCostPolicy.load(policy_path), OpCostPolicy)
+
+
+def test_predict_encodes_only_observed_rows():
+    env = make_vec_env("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", n_envs=3, seed=0)
+    model = OpCostPPO(OpCostPolicy, env, policy_kwargs=dict(hidden_size=16), **SMALL)
+    obs = env.reset()
+    obs["observed"][:] = [[1], [0], [0]]
+    model.policy.reset_counters()
+    model.predict(obs, None, np.ones(3, dtype=bool))
+    assert model.policy.encoder_calls == 1 and model.policy.rows_seen == 3
+
+
+def test_metrics_and_bonus_schedule_are_logged(tmp_path):
+    model = OpCostPPO(OpCostPolicy, tick_vec_env(), policy_kwargs=dict(hidden_size=8), **SMALL)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    schedule = BonusSchedule(lam=0.7, after_success=None)
+    model.learn(64, callback=schedule)
+    with open(tmp_path / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    keys = set(rows[-1])
+    for key in ("opcost/prediction_rate", "opcost/lam", "opcost/energy_per_episode", "opcost/encoder_calls_per_step",
+                "opcost/bonus_active", "train/actor_value_loss", "train/gate_value_loss", "train/actor_entropy",
+                "train/gate_entropy"):
+        assert key in keys, key
+    assert float(rows[-1]["opcost/lam"]) == 0.7
+    assert model.env.env_method("get_wrapper_attr", "lam") == [0.7, 0.7]
+    rate = float(rows[-1]["opcost/prediction_rate"])
+    calls = float(rows[-1]["opcost/encoder_calls_per_step"])
+    assert calls == model.rollout_buffer.observations["observed"].mean()
+    # the rate counts the observations a rollout's steps delivered, the calls those its steps read:
+    # they differ by the one step per env at either end of the rollout
+    assert 0 < rate < 1 and abs(calls - (1 - rate)) <= 2 / 32
+
+
+class _Infos(BonusSchedule):
+    """A schedule fed by hand."""
+
+    def feed(self, successes, steps_each: int = 1):
+        for success in successes:
+            self.num_timesteps += steps_each
+            self.locals = {"infos": [{"is_success": success}], "dones": [True]}
+            self._on_step()
+
+
+def test_bonus_schedule_waits_for_success_then_ramps():
+    env = tick_vec_env(n_envs=1)
+    schedule = _Infos(lam=1.0, after_success=0.75, window=4, ramp_steps=10)
+    schedule.model = SimpleNamespace(get_env=lambda: env)
+    schedule._on_training_start()
+    schedule.feed([True, False, True, False])
+    assert schedule.switched_at is None and env.env_method("get_wrapper_attr", "lam") == [0.0]
+    schedule.feed([True, True])
+    assert schedule.switched_at == 6
+    schedule.feed([True] * 5)
+    assert env.env_method("get_wrapper_attr", "lam") == [pytest.approx(0.5)]
+    schedule.feed([False] * 10)
+    assert env.env_method("get_wrapper_attr", "lam") == [1.0]
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"lam": float("nan")}, "lam must be a finite float >= 0"),
+        ({"lam": 1.0, "metric": "kills"}, "metric must be one of"),
+        ({"lam": 1.0, "window": 0}, "window must be >= 1"),
+    ],
+)
+def test_bonus_schedule_bad_input(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        BonusSchedule(**kwargs)
+
+
+def test_policy_bad_input():
+    env = OpCostWrapper(TickEnv())
+    with pytest.raises(ValueError, match="update_rule must be one of"):
+        OpCostPolicy(env.observation_space, env.action_space, lambda _: 1e-3, update_rule="mix")
+    with pytest.raises(ValueError, match="observation_space must be an OpCostWrapper's Dict"):
+        OpCostPolicy(env.observation_space["obs"], env.action_space, lambda _: 1e-3)
+    with pytest.raises(ValueError, match="gate_ent_coef must be a finite float >= 0"):
+        OpCostPPO(OpCostPolicy, tick_vec_env(), gate_ent_coef=-1.0)
+    with pytest.raises(TypeError, match="policy must be OpCostPolicy"):
+        OpCostPPO("MultiInputLstmPolicy", tick_vec_env())
+
+
+def test_import_opcost_gym_does_not_import_torch():
+    import subprocess
+    import sys
+
+    code = "import sys, opcost_gym; assert 'torch' not in sys.modules; opcost_gym.sb3.OpCostPPO; assert 'torch' in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+_ = opcost_gym
