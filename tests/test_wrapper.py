@@ -231,3 +231,15 @@ def test_wrapping_gym_make_keeps_the_spec():
     env = OpCostWrapper(gym.make("CartPole-v1"), k=5)
     rebuilt = gym.make(env.spec)
     assert isinstance(rebuilt, OpCostWrapper) and rebuilt.pathways == env.pathways
+
+
+def test_make_adapts_minigrid_ids():
+    import minigrid  # noqa: F401
+    import opcost_gym
+
+    env = opcost_gym.make("MiniGrid-Empty-5x5-v0", lam=0.1)
+    assert "mission" not in env.observation_space.spaces
+    env.reset(seed=0)
+    for action in (2, 2, 1, 2, 2):  # forward, forward, right, forward, forward reaches the goal
+        _, _, terminated, _, info = env.step([1, action])
+    assert terminated and info["is_success"] is True

@@ -56,7 +56,8 @@ def make(env_id: str, **kwargs) -> gym.Env:
     """Makes ``env_id`` as a cost-augmented env.
 
     A registered ``OpCost-*`` id is made as it is. Any other id is made with the keywords that are
-    not the wrapper's, then wrapped in ``OpCostWrapper`` with the rest.
+    not the wrapper's, then wrapped in ``OpCostWrapper`` with the rest; a MiniGrid env first gets
+    ``MiniGridAdapter`` (no mission text, ``is_success`` at episode end).
 
     Example:
         >>> import opcost_gym
@@ -67,4 +68,9 @@ def make(env_id: str, **kwargs) -> gym.Env:
     if env_id in gym.registry and str(gym.registry[env_id].entry_point).startswith("opcost_gym"):
         return gym.make(env_id, **kwargs)
     wrapper_kwargs = {key: kwargs.pop(key) for key in _WRAPPER_KWARGS if key in kwargs}
-    return OpCostWrapper(gym.make(env_id, **kwargs), **wrapper_kwargs)
+    env = gym.make(env_id, **kwargs)
+    if type(env.unwrapped).__module__.startswith("minigrid."):
+        from opcost_gym.envs.minigrid import MiniGridAdapter
+
+        env = MiniGridAdapter(env)
+    return OpCostWrapper(env, **wrapper_kwargs)

@@ -16,7 +16,8 @@ __all__ = ["DownscaleScreen", "defend_center"]
 
 
 class DownscaleScreen(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """Shrinks the ``screen`` of a ViZDoom observation by averaging ``factor`` x ``factor`` blocks."""
+    """Shrinks the ``screen`` of a ViZDoom observation by averaging ``factor`` x ``factor`` blocks.
+    ``last_screen`` keeps the latest one, whether or not a pathway delivers it to the agent."""
 
     def __init__(self, env: gym.Env, factor: int = 2):
         gym.utils.RecordConstructorArgs.__init__(self, factor=factor)
@@ -25,6 +26,7 @@ class DownscaleScreen(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         if factor < 1 or height % factor or width % factor:
             raise ValueError(f"factor must be >= 1 and divide the screen size {height}x{width}, actual value: {factor}")
         self.factor = factor
+        self.last_screen = np.zeros(self.observation_space["screen"].shape, np.uint8)
         self.observation_space = spaces.Dict(
             {
                 **env.observation_space.spaces,
@@ -37,7 +39,8 @@ class DownscaleScreen(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         h, w, c = screen.shape
         f = self.factor
         small = screen.reshape(h // f, f, w // f, f, c).mean(axis=(1, 3))
-        return {**observation, "screen": small.astype(np.uint8)}
+        self.last_screen = small.astype(np.uint8)
+        return {**observation, "screen": self.last_screen.copy()}
 
 
 def defend_center(frame_skip: int = 4, render_mode: str | None = None, **wrapper_kwargs) -> OpCostWrapper:

@@ -20,7 +20,8 @@ class OpCostMetrics(BaseCallback):
     """Logs under ``opcost/``, once per rollout:
 
     * ``prediction_rate``: fraction of this rollout's steps that did not observe;
-    * ``episode_prediction_rate`` and ``energy_per_episode``: means over the last ``window`` episodes;
+    * ``episode_prediction_rate``, ``energy_per_episode`` and ``episode_return_ext`` (the return
+      without the operation reward): means over the last ``window`` episodes;
     * ``lam``: the env's current ``lam``;
     * ``encoder_calls_per_step``: encoder rows over rows seen by the policy in this rollout (for an
       ``OpCostPolicy``; the stock LSTM policy encodes every row).
@@ -32,6 +33,8 @@ class OpCostMetrics(BaseCallback):
         super().__init__(verbose)
         self.episode_prediction_rates: deque[float] = deque(maxlen=window)
         self.episode_energies: deque[float] = deque(maxlen=window)
+        self.episode_returns: deque[float] = deque(maxlen=window)
+        self._running_returns: np.ndarray | None = None
         self._observed = 0
         self._steps = 0
 
@@ -41,13 +44,19 @@ class OpCostMetrics(BaseCallback):
             self.model.policy.reset_counters()
 
     def _on_step(self) -> bool:
-        for info in self.locals["infos"]:
+        infos = self.locals["infos"]
+        if self._running_returns is None:
+            self._running_returns = np.zeros(len(infos))
+        for index, info in enumerate(infos):
             self._observed += int(info["observed"])
             self._steps += 1
+            self._running_returns[index] += info["reward_ext"]
             episode = info.get("opcost_episode")
             if episode is not None:
                 self.episode_prediction_rates.append(episode["prediction_rate"])
                 self.episode_energies.append(episode["energy"])
+                self.episode_returns.append(self._running_returns[index])
+                self._running_returns[index] = 0.0
         return True
 
     def _on_rollout_end(self) -> None:
@@ -56,6 +65,7 @@ class OpCostMetrics(BaseCallback):
         if self.episode_prediction_rates:
             self.logger.record("opcost/episode_prediction_rate", float(np.mean(self.episode_prediction_rates)))
             self.logger.record("opcost/energy_per_episode", float(np.mean(self.episode_energies)))
+            self.logger.record("opcost/episode_return_ext", float(np.mean(self.episode_returns)))
         self.logger.record("opcost/lam", float(self.training_env.env_method("get_wrapper_attr", "lam", indices=[0])[0]))
         policy = self.model.policy
         if getattr(policy, "rows_seen", 0):

@@ -1,0 +1,151 @@
+"""Evaluating a trained run into ``eval.json`` and per-step traces.
+
+* ``evaluate``: plays episodes with fixed seeds and writes ``eval.json``, ``traces.csv`` and, for
+  pixel envs, ``frames.npz``.
+* ``summarize``: per-episode rows to the ``eval.json`` summary (means with 95% intervals).
+* ``env_facts``: what a trace records about the env at a step (position, obstacle distance, door).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from opcost_gym.training import RunError, load_config, load_model, make_env
+
+__all__ = ["evaluate", "summarize", "env_facts", "read_traces", "EVAL_FILE", "TRACES_FILE", "FRAMES_FILE"]
+
+EVAL_FILE = "eval.json"
+TRACES_FILE = "traces.csv"
+FRAMES_FILE = "frames.npz"
+FRAME_EVERY = 4
+"""A pixel env's trace keeps every ``FRAME_EVERY``-th screen."""
+
+
+def env_facts(env: gym.Env) -> dict[str, Any]:
+    """Facts about the env's current state for a trace: agent position and direction in MiniGrid,
+    the distance to the nearest obstacle in Dynamic-Obstacles, whether the agent is at a door in
+    MultiRoom."""
+    from opcost_gym.envs.minigrid import at_door, obstacle_distance
+
+    unwrapped = env.unwrapped
+    facts: dict[str, Any] = {}
+    if hasattr(unwrapped, "agent_pos") and unwrapped.agent_pos is not None:
+        facts["x"], facts["y"] = (int(v) for v in unwrapped.agent_pos)
+        facts["dir"] = int(unwrapped.agent_dir)
+    if hasattr(unwrapped, "obstacles"):
+        facts["obstacle_distance"] = obstacle_distance(env)
+    if hasattr(unwrapped, "rooms"):
+        facts["at_door"] = int(at_door(env))
+    return facts
+
+
+def _interval(values: list[float]) -> dict[str, float]:
+    values_array = np.asarray(values, dtype=float)
+    mean = float(values_array.mean())
+    half = 1.96 * float(values_array.std(ddof=1)) / math.sqrt(len(values_array)) if len(values_array) > 1 else 0.0
+    return {"mean": mean, "low": mean - half, "high": mean + half}
+
+
+def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Means over episodes with normal 95% intervals of success, extrinsic return, prediction rate,
+    energy, ticks, steps and each pathway's count."""
+    summary: dict[str, Any] = {"episodes": len(episodes)}
+    for key in ("success", "return_ext", "prediction_rate", "energy", "ticks", "steps"):
+        if all(episode.get(key) is not None for episode in episodes):
+            summary[key] = _interval([float(episode[key]) for episode in episodes])
+    summary["op_counts"] = {name: _interval([e["op_counts"][name] for e in episodes]) for name in episodes[0]["op_counts"]}
+    return summary
+
+
+def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = True) -> dict[str, Any]:
+    """Plays ``episodes`` episodes of the run's model (episode ``i`` reset with ``seed + i``) and writes
+    ``eval.json``, ``traces.csv`` (one row per step) and, for pixel envs, ``frames.npz``."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, actual value: {episodes!r}")
+    run = Path(run)
+    config = load_config(run)
+    model = load_model(run)
+    env = make_env(config)
+    pathway_names = [p.name for p in env.get_wrapper_attr("pathways")]
+    pixel_key = next((key for key in env.observation_space.spaces if key == "screen"), None)
+    rows: list[dict[str, Any]] = []
+    frames, frame_observed, frame_rows = [], [], []
+    results = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        state, start = None, np.ones(1, dtype=bool)
+        done, step, return_ext, info = False, 0, 0.0, {}
+        while not done:
+            action, state = model.predict(obs, state, start, deterministic=deterministic)
+            facts = env_facts(env)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            start = np.zeros(1, dtype=bool)
+            return_ext += info["reward_ext"]
+            row = {
+                "episode": episode, "step": step, **facts,
+                "op": info["op"], "pathway": pathway_names[info["op"]], "observed": int(info["observed"]),
+                "action": int(np.asarray(action)[1]), "reward_ext": info["reward_ext"], "reward_ops": info["reward_ops"],
+            }
+            rows.append(row)
+            if pixel_key and step % FRAME_EVERY == 0:
+                frames.append(env.get_wrapper_attr("last_screen"))
+                frame_observed.append(int(info["observed"]))
+                frame_rows.append(len(rows) - 1)
+            step += 1
+        summary = info["opcost_episode"]
+        results.append({
+            "success": float(info["is_success"]) if "is_success" in info else None,
+            "return_ext": return_ext,
+            "prediction_rate": summary["prediction_rate"],
+            "energy": summary["energy"],
+            "ticks": summary["ticks"],
+            "steps": summary["steps"],
+            "op_counts": summary["op_counts"],
+        })
+    env.close()
+
+    report = {"run": str(run), "env_id": config.env_id, "seed": seed, "deterministic": deterministic,
+              **summarize(results), "per_episode": results}
+    (run / EVAL_FILE).write_text(json.dumps(report, indent=2))
+    _write_traces(run / TRACES_FILE, rows)
+    if frames:
+        np.savez_compressed(run / FRAMES_FILE, frames=np.stack(frames), observed=np.array(frame_observed),
+                            trace_row=np.array(frame_rows))
+    return report
+
+
+def _write_traces(path: Path, rows: list[dict[str, Any]]) -> None:
+    fields = list(dict.fromkeys(key for row in rows for key in row))
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def read_traces(run: Path) -> list[dict[str, Any]]:
+    """The rows of a run's ``traces.csv``, numbers parsed; ``RunError`` if there is none."""
+    path = Path(run) / TRACES_FILE
+    if not path.is_file():
+        raise RunError(f"{run} has no {TRACES_FILE}: run `opcost eval {run}` first")
+    with open(path, newline="") as f:
+        return [{key: _number(value) for key, value in row.items()} for row in csv.DictReader(f)]
+
+
+def _number(text: str):
+    if text == "":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        try:
+            return float(text)
+        except ValueError:
+            return text

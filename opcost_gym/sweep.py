@@ -1,0 +1,124 @@
+"""Sweeps over ``lam`` and seeds: a train-and-evaluate job per pair, in local processes or on Ray.
+
+* ``sweep``: runs the jobs and writes ``sweep.csv`` and ``sweep.md``, one row per ``lam``.
+* ``aggregate``: the table's rows from the jobs' ``eval.json`` files.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from opcost_gym.evaluation import EVAL_FILE, evaluate
+from opcost_gym.training import RunError, TrainConfig, train
+
+__all__ = ["sweep", "aggregate", "BACKENDS", "run_name"]
+
+BACKENDS = ("local", "ray")
+_COLUMNS = ("success", "return_ext", "prediction_rate", "energy")
+
+
+def run_name(config: TrainConfig) -> str:
+    return f"lam{config.lam:g}_seed{config.seed}"
+
+
+def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> str:
+    import torch
+
+    torch.set_num_threads(1)
+    train(TrainConfig(**config), Path(out), progress_bar=False)
+    evaluate(Path(out), episodes=episodes, seed=eval_seed)
+    return out
+
+
+def aggregate(runs: list[Path]) -> list[dict[str, Any]]:
+    """One row per ``lam``: the mean and standard deviation over seeds of each run's evaluation means."""
+    by_lam: dict[float, list[dict[str, Any]]] = {}
+    for run in runs:
+        report = json.loads((run / EVAL_FILE).read_text())
+        lam = json.loads((run / "config.json").read_text())["config"]["lam"]
+        by_lam.setdefault(lam, []).append(report)
+    rows = []
+    for lam in sorted(by_lam):
+        reports = by_lam[lam]
+        row: dict[str, Any] = {"lam": lam, "seeds": len(reports), "episodes": sum(r["episodes"] for r in reports)}
+        for column in _COLUMNS:
+            values = [r[column]["mean"] for r in reports if column in r]
+            if values:
+                row[f"{column}_mean"] = float(np.mean(values))
+                row[f"{column}_std"] = float(np.std(values))
+        rows.append(row)
+    return rows
+
+
+def _write_tables(rows: list[dict[str, Any]], out: Path) -> None:
+    fields = list(dict.fromkeys(key for row in rows for key in row))
+    with open(out / "sweep.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    header = ["λ", "seeds", "episodes"] + [c for c in _COLUMNS if f"{c}_mean" in fields]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row in rows:
+        cells = [f"{row['lam']:g}", str(row["seeds"]), str(row["episodes"])]
+        cells += [f"{row[f'{c}_mean']:.3f} ± {row[f'{c}_std']:.3f}" for c in _COLUMNS if f"{c}_mean" in fields]
+        lines.append("| " + " | ".join(cells) + " |")
+    (out / "sweep.md").write_text("\n".join(lines) + "\n")
+
+
+def sweep(
+    base: TrainConfig,
+    lams: list[float],
+    seeds: int,
+    out: Path,
+    episodes: int = 100,
+    eval_seed: int = 10_000,
+    backend: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Trains and evaluates ``base`` for every ``lam`` and seeds ``base.seed .. base.seed + seeds - 1``,
+    each into ``out/lam<lam>_seed<seed>``, then writes the aggregated ``sweep.csv`` and ``sweep.md``."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
+    if not lams or seeds < 1:
+        raise ValueError(f"a sweep needs at least one lam and seeds >= 1, actual values: {lams}, {seeds}")
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise RunError(f"{out} is not empty; choose a new folder for the sweep")
+    configs = [dataclasses.replace(base, lam=lam, seed=base.seed + s) for lam in lams for s in range(seeds)]
+    jobs = [(dataclasses.asdict(c), str(out / run_name(c)), episodes, eval_seed) for c in configs]
+    out.mkdir(parents=True, exist_ok=True)
+    if backend == "ray":
+        runs = _run_on_ray(jobs)
+    else:
+        runs = _run_locally(jobs, workers or min(len(jobs), os.cpu_count() or 1), progress)
+    rows = aggregate([Path(run) for run in runs])
+    _write_tables(rows, out)
+    return rows
+
+
+def _run_locally(jobs, workers: int, progress: bool) -> list[str]:
+    from tqdm import tqdm
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(_job, *job) for job in jobs]
+        return [f.result() for f in tqdm(as_completed(futures), total=len(futures), desc="sweep", disable=not progress)]
+
+
+def _run_on_ray(jobs) -> list[str]:
+    try:
+        import ray
+    except ImportError as error:
+        raise RunError("--backend ray needs Ray: pip install 'opcost_gym[ray]'") from error
+    ray.init(ignore_reinit_error=True)
+    remote_job = ray.remote(num_cpus=1)(_job)
+    return ray.get([remote_job.remote(*job) for job in jobs])

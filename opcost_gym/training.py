@@ -1,0 +1,272 @@
+"""Training runs: a run folder per training, checkpoints and resuming.
+
+* ``TrainConfig``: every setting of a run, checked on construction, saved as ``config.json``.
+* ``train``: trains a new run into an empty folder, or resumes a killed one from its last checkpoint.
+* ``RunError``: a problem with a run folder (used, missing, corrupted), for the command line to report.
+
+A run folder holds ``config.json``, ``model.zip`` (when finished), ``checkpoints/`` (the latest
+model and its ``state.json``), ``monitor/`` (SB3 ``Monitor`` CSVs), ``progress.csv`` (and a
+``progress_from_<step>.csv`` for each resume) and ``tb/`` (TensorBoard).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from opcost_gym.pathways import COST_FORMS
+
+__all__ = ["TrainConfig", "RunError", "train", "load_config", "load_model", "make_env", "ALGOS"]
+
+ALGOS = ("opcost-ppo", "recurrent-ppo")
+CONFIG_FILE = "config.json"
+MODEL_FILE = "model.zip"
+CHECKPOINT_DIR = "checkpoints"
+_PACKAGES = ("opcost_gym", "gymnasium", "minigrid", "vizdoom", "stable_baselines3", "sb3_contrib", "torch", "numpy")
+
+
+class RunError(Exception):
+    """A run folder that cannot be used as asked."""
+
+
+@dataclass
+class TrainConfig:
+    """Every setting of a training run."""
+
+    env_id: str
+    """A registered Gymnasium id; non-OpCost ids are wrapped by ``opcost_gym.make``."""
+    algo: str = "opcost-ppo"
+    """``opcost-ppo`` (two reward streams) or ``recurrent-ppo`` (stock, one scalar reward)."""
+    steps: int = 100_000
+    """Env steps to train."""
+    seed: int = 0
+    n_envs: int = 8
+    lam: float = 0.0
+    """Weight of the operation reward once the bonus is on."""
+    bonus_after: float | None = None
+    """Success rate over ``bonus_window`` episodes that switches ``lam`` on; ``None``: on from the start."""
+    bonus_window: int = 100
+    bonus_ramp: int = 0
+    """Env steps over which ``lam`` rises once switched on."""
+    k: int = 2
+    """Cost of observing relative to predicting."""
+    asynchronous: bool = False
+    """Whether observing takes ``k`` env ticks."""
+    cost_form: str = "bonus"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keywords for the env (``progress_reward``, ``size``, ...)."""
+    n_steps: int = 64
+    batch_size: int = 512
+    n_epochs: int = 4
+    learning_rate: float = 5e-4
+    gamma: float = 0.99
+    ent_coef: float = 0.01
+    """Entropy weight of the actor (and of the whole policy for ``recurrent-ppo``)."""
+    gate_ent_coef: float = 0.01
+    hidden_size: int = 128
+    update_rule: str = "replace"
+    checkpoint_every: int = 10_000
+    """Env steps between checkpoints; a killed run loses at most this many."""
+
+    def __post_init__(self):
+        if self.env_id not in gym.registry:
+            _register_optional_ids()
+        if self.env_id not in gym.registry:
+            raise ValueError(f"unknown env id {self.env_id!r}; the OpCost ids are {_opcost_ids()}")
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, actual value: {self.algo!r}")
+        if self.cost_form not in COST_FORMS:
+            raise ValueError(f"cost_form must be one of {COST_FORMS}, actual value: {self.cost_form!r}")
+        for name in ("steps", "n_envs", "n_steps", "batch_size", "n_epochs", "k", "hidden_size", "checkpoint_every",
+                     "bonus_window"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be an integer >= 1, actual value: {getattr(self, name)!r}")
+        for name in ("lam", "learning_rate", "gamma", "ent_coef", "gate_ent_coef"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, actual value: {value!r}")
+        if self.bonus_after is not None and not 0 <= self.bonus_after <= 1:
+            raise ValueError(f"bonus_after must be a success rate in [0, 1], actual value: {self.bonus_after!r}")
+        if self.bonus_ramp < 0:
+            raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
+
+    def wrapper_kwargs(self) -> dict[str, Any]:
+        return {"k": self.k, "asynchronous": self.asynchronous, "cost_form": self.cost_form}
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _opcost_ids() -> list[str]:
+    return sorted(i for i, spec in gym.registry.items() if str(spec.entry_point).startswith("opcost_gym"))
+
+
+def _register_optional_ids() -> None:
+    import minigrid  # noqa: F401  (registers the MiniGrid ids)
+
+
+def make_env(config: TrainConfig, **overrides) -> gym.Env:
+    """One env of the run (``overrides`` go to ``opcost_gym.make``, e.g. ``render_mode``)."""
+    import opcost_gym
+
+    return opcost_gym.make(config.env_id, **config.wrapper_kwargs(), **config.env_kwargs, **overrides)
+
+
+def package_versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            versions[name] = metadata.version(name.replace("_", "-"))
+        except metadata.PackageNotFoundError:
+            versions[name] = metadata.version(name)
+    return versions
+
+
+def load_config(run: Path) -> TrainConfig:
+    """The config of a run folder; ``RunError`` if it is missing or unreadable."""
+    path = Path(run) / CONFIG_FILE
+    if not path.is_file():
+        raise RunError(f"{run} is not a run folder: it has no {CONFIG_FILE}")
+    try:
+        data = json.loads(path.read_text())["config"]
+        return TrainConfig(**data)
+    except (ValueError, KeyError, TypeError) as error:
+        raise RunError(f"{path} is corrupted: {error}") from error
+
+
+def _algo_class(name: str):
+    from sb3_contrib import RecurrentPPO
+
+    from opcost_gym.sb3 import OpCostPPO
+
+    return OpCostPPO if name == "opcost-ppo" else RecurrentPPO
+
+
+def load_model(run: Path, device: str = "cpu"):
+    """The trained model of a run: ``model.zip``, or the latest checkpoint of an unfinished run."""
+    run = Path(run)
+    config = load_config(run)
+    path = run / MODEL_FILE
+    if not path.is_file():
+        path = run / CHECKPOINT_DIR / MODEL_FILE
+    if not path.is_file():
+        raise RunError(f"{run} has no model: neither {MODEL_FILE} nor a checkpoint")
+    try:
+        return _algo_class(config.algo).load(path, device=device)
+    except Exception as error:  # a truncated or foreign zip
+        raise RunError(f"{path} is corrupted: {error}") from error
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _checkpoint_callback(run: Path, every: int, schedule):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Checkpoint(BaseCallback):
+        """Saves the model and the bonus schedule's state every ``every`` env steps, atomically."""
+
+        def __init__(self):
+            super().__init__()
+            self.last = 0
+
+        def _on_training_start(self) -> None:
+            self.last = self.num_timesteps
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps - self.last >= every:
+                self.save()
+            return True
+
+        def save(self) -> None:
+            folder = run / CHECKPOINT_DIR
+            folder.mkdir(exist_ok=True)
+            self.model.save(folder / "model.tmp.zip")
+            os.replace(folder / "model.tmp.zip", folder / MODEL_FILE)
+            state = {"num_timesteps": self.num_timesteps, "bonus_switched_at": schedule.switched_at}
+            _write_atomic(folder / "state.json", json.dumps(state))
+            self.last = self.num_timesteps
+
+    return Checkpoint()
+
+
+def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_bar: bool = True):
+    """Trains ``config`` into the run folder ``out``, or with ``resume`` continues the run there from
+    its last checkpoint. Returns the trained model."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
+
+    from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy
+
+    out = Path(out)
+    if resume:
+        config = load_config(out)
+        state_path = out / CHECKPOINT_DIR / "state.json"
+        if (out / MODEL_FILE).is_file():
+            raise RunError(f"{out} has finished training: nothing to resume")
+        if not state_path.is_file():
+            raise RunError(f"{out} has no checkpoint to resume from")
+        try:
+            state = json.loads(state_path.read_text())
+        except ValueError as error:
+            raise RunError(f"{state_path} is corrupted: {error}") from error
+    else:
+        if out.exists() and any(out.iterdir()):
+            raise RunError(f"{out} is not empty; choose a new folder, or resume it with --resume")
+        out.mkdir(parents=True, exist_ok=True)
+        record = {"config": config.to_json(), "versions": package_versions()}
+        _write_atomic(out / CONFIG_FILE, json.dumps(record, indent=2))
+        state = {"num_timesteps": 0, "bonus_switched_at": None}
+
+    env = make_vec_env(
+        lambda: make_env(config),
+        n_envs=config.n_envs,
+        seed=config.seed + state["num_timesteps"],
+        monitor_dir=str(out / "monitor"),
+        monitor_kwargs={"override_existing": not resume},
+    )
+    algo = _algo_class(config.algo)
+    if resume:
+        model = load_model(out)
+        model.set_env(env)
+    else:
+        kwargs = dict(
+            n_steps=config.n_steps,
+            batch_size=config.batch_size,
+            n_epochs=config.n_epochs,
+            learning_rate=config.learning_rate,
+            gamma=config.gamma,
+            ent_coef=config.ent_coef,
+            seed=config.seed,
+            device="cpu",
+            policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule),
+        )
+        if config.algo == "opcost-ppo":
+            kwargs["gate_ent_coef"] = config.gate_ent_coef
+        model = algo(OpCostPolicy, env, **kwargs)
+    csv_name = f"progress_from_{state['num_timesteps']}.csv" if resume else "progress.csv"
+    model.set_logger(Logger(str(out), [CSVOutputFormat(str(out / csv_name)), TensorBoardOutputFormat(str(out / "tb"))]))
+
+    schedule = BonusSchedule(config.lam, after_success=config.bonus_after, window=config.bonus_window,
+                             ramp_steps=config.bonus_ramp)
+    schedule.switched_at = state["bonus_switched_at"]
+    checkpoint = _checkpoint_callback(out, config.checkpoint_every, schedule)
+    callbacks = [schedule, checkpoint] + ([OpCostMetrics()] if config.algo == "recurrent-ppo" else [])
+    remaining = config.steps - state["num_timesteps"]
+    if remaining > 0:
+        model.learn(remaining, callback=callbacks, reset_num_timesteps=not resume, progress_bar=progress_bar)
+    model.save(out / MODEL_FILE)
+    env.close()
+    return model
