@@ -1,6 +1,7 @@
 """opcost_gym: the cost of perception as part of reinforcement learning.
 
-Public API: ``Pathway``, ``OpCostWrapper``, ``make`` and the registered ``OpCost-*`` ids. The
+Public API: ``Pathway``, ``OpCostWrapper``, ``RandomGate`` (the observational-dropout baseline),
+``make`` and the registered ``OpCost-*`` ids. The
 Stable-Baselines3 agent lives in ``opcost_gym.sb3`` and is imported on first use, so importing this
 package does not import torch.
 """
@@ -10,10 +11,11 @@ from __future__ import annotations
 import importlib
 
 from opcost_gym.envs import make, register_envs
+from opcost_gym.envs.random_gate import RandomGate
 from opcost_gym.pathways import Pathway
 from opcost_gym.wrapper import OpCostWrapper
 
-__all__ = ["Pathway", "OpCostWrapper", "make", "sb3"]
+__all__ = ["Pathway", "OpCostWrapper", "RandomGate", "make", "sb3"]
 __version__ = "0.1.0"
 
 register_envs()

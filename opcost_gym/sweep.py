@@ -91,14 +91,17 @@ def sweep(
         raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
     if not lams or seeds < 1:
         raise ValueError(f"a sweep needs at least one lam and seeds >= 1, actual values: {lams}, {seeds}")
+    ray = _import_ray() if backend == "ray" else None
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise RunError(f"{out} is not empty; choose a new folder for the sweep")
     configs = [dataclasses.replace(base, lam=lam, seed=base.seed + s) for lam in lams for s in range(seeds)]
     jobs = [(dataclasses.asdict(c), str(out / run_name(c)), episodes, eval_seed) for c in configs]
     out.mkdir(parents=True, exist_ok=True)
-    if backend == "ray":
-        runs = _run_on_ray(jobs)
+    if ray is not None:
+        ray.init(ignore_reinit_error=True)
+        remote_job = ray.remote(num_cpus=1)(_job)
+        runs = ray.get([remote_job.remote(*job) for job in jobs])
     else:
         runs = _run_locally(jobs, workers or min(len(jobs), os.cpu_count() or 1), progress)
     rows = aggregate([Path(run) for run in runs])
@@ -114,11 +117,9 @@ def _run_locally(jobs, workers: int, progress: bool) -> list[str]:
         return [f.result() for f in tqdm(as_completed(futures), total=len(futures), desc="sweep", disable=not progress)]
 
 
-def _run_on_ray(jobs) -> list[str]:
+def _import_ray():
     try:
         import ray
     except ImportError as error:
         raise RunError("--backend ray needs Ray: pip install 'opcost_gym[ray]'") from error
-    ray.init(ignore_reinit_error=True)
-    remote_job = ray.remote(num_cpus=1)(_job)
-    return ray.get([remote_job.remote(*job) for job in jobs])
+    return ray

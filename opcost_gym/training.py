@@ -23,6 +23,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from opcost_gym.envs.random_gate import RandomGate
 from opcost_gym.pathways import COST_FORMS
 
 __all__ = ["TrainConfig", "RunError", "train", "load_config", "load_model", "make_env", "ALGOS"]
@@ -76,6 +77,8 @@ class TrainConfig:
     update_rule: str = "replace"
     checkpoint_every: int = 10_000
     """Env steps between checkpoints; a killed run loses at most this many."""
+    random_gate: float | None = None
+    """Baseline: ignore the gate and predict with this probability (observational dropout)."""
 
     def __post_init__(self):
         if self.env_id not in gym.registry:
@@ -96,6 +99,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a finite number >= 0, actual value: {value!r}")
         if self.bonus_after is not None and not 0 <= self.bonus_after <= 1:
             raise ValueError(f"bonus_after must be a success rate in [0, 1], actual value: {self.bonus_after!r}")
+        if self.random_gate is not None and not 0 <= self.random_gate <= 1:
+            raise ValueError(f"random_gate must be a probability in [0, 1], actual value: {self.random_gate!r}")
         if self.bonus_ramp < 0:
             raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
 
@@ -118,7 +123,8 @@ def make_env(config: TrainConfig, **overrides) -> gym.Env:
     """One env of the run (``overrides`` go to ``opcost_gym.make``, e.g. ``render_mode``)."""
     import opcost_gym
 
-    return opcost_gym.make(config.env_id, **config.wrapper_kwargs(), **config.env_kwargs, **overrides)
+    env = opcost_gym.make(config.env_id, **config.wrapper_kwargs(), **config.env_kwargs, **overrides)
+    return env if config.random_gate is None else RandomGate(env, config.random_gate)
 
 
 def package_versions() -> dict[str, str]:

@@ -243,3 +243,19 @@ def test_make_adapts_minigrid_ids():
     for action in (2, 2, 1, 2, 2):  # forward, forward, right, forward, forward reaches the goal
         _, _, terminated, _, info = env.step([1, action])
     assert terminated and info["is_success"] is True
+
+
+def test_random_gate_overrides_the_pathway():
+    from opcost_gym import RandomGate
+
+    env = RandomGate(OpCostWrapper(TickEnv()), predict_probability=0.25)
+    env.reset(seed=0)
+    observed = [env.step([PREDICT, 1])[4]["observed"] for _ in range(400)]
+    assert 0.2 < 1 - np.mean(observed) < 0.3
+    again = RandomGate(OpCostWrapper(TickEnv()), predict_probability=0.25)
+    again.reset(seed=0)
+    assert [again.step([OBSERVE, 1])[4]["observed"] for _ in range(400)] == observed
+    with pytest.raises(ValueError, match=r"predict_probability must lie in \[0, 1\]"):
+        RandomGate(OpCostWrapper(TickEnv()), predict_probability=1.5)
+    with pytest.raises(ValueError, match="observes=False"):
+        RandomGate(OpCostWrapper(TickEnv(), pathways=[Pathway("a", 1, 1.0, True), Pathway("b", 1, 2.0, True)]), 0.5)

@@ -1,0 +1,188 @@
+"""The opcost command line end to end, on tiny budgets."""
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from opcost_gym.cli import app
+from opcost_gym.sb3 import OpCostPPO
+
+ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
+TINY = ["--n-envs", "2", "--hp", "n_steps=16", "--hp", "hidden_size=16", "--hp", "batch_size=32"]
+runner = CliRunner()
+
+
+def invoke(*args: str):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000
+    return struct.unpack(">II", data[16:24])
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory) -> Path:
+    run = tmp_path_factory.mktemp("runs") / "run"
+    result = invoke("train", ENV, "--steps", 64, "--checkpoint-every", 32, "--lam", 0.1, *TINY, "--out", run)
+    assert result.exit_code == 0, result.output
+    result = invoke("eval", run, "--episodes", 3, "--seed", 7)
+    assert result.exit_code == 0, result.output
+    return run
+
+
+def test_train_writes_the_run_folder(trained_run):
+    record = json.loads((trained_run / "config.json").read_text())
+    assert record["config"]["env_id"] == ENV and record["config"]["lam"] == 0.1 and record["config"]["n_steps"] == 16
+    assert {"torch", "gymnasium", "stable_baselines3", "sb3_contrib", "opcost_gym"} <= set(record["versions"])
+    for path in ("model.zip", "checkpoints/model.zip", "checkpoints/state.json", "progress.csv",
+                 "monitor/0.monitor.csv", "monitor/1.monitor.csv"):
+        assert (trained_run / path).is_file(), path
+    assert any((trained_run / "tb").iterdir())
+    assert OpCostPPO.load(trained_run / "model.zip").num_timesteps == 64
+
+
+def test_eval_json_matches_the_traces(trained_run):
+    report = json.loads((trained_run / "eval.json").read_text())
+    traces = (trained_run / "traces.csv").read_text().splitlines()
+    header = traces[0].split(",")
+    rows = [dict(zip(header, line.split(","))) for line in traces[1:]]
+    assert {"x", "y", "dir", "obstacle_distance", "op", "observed", "action", "reward_ext"} <= set(header)
+    assert report["episodes"] == 3 == len({row["episode"] for row in rows})
+    per_episode = []
+    for episode in range(3):
+        steps = [row for row in rows if int(row["episode"]) == episode]
+        observed = np.array([int(row["observed"]) for row in steps])
+        per_episode.append((
+            sum(float(row["reward_ext"]) for row in steps),
+            1 - observed.mean(),
+            float(np.sum(np.where(observed == 1, 2.0, 1.0))),  # k=2: observe costs 2, predict 1
+            len(steps),
+        ))
+    returns, rates, energies, lengths = (np.array(column) for column in zip(*per_episode))
+    assert report["return_ext"]["mean"] == pytest.approx(returns.mean())
+    assert report["prediction_rate"]["mean"] == pytest.approx(rates.mean())
+    assert report["energy"]["mean"] == pytest.approx(energies.mean())
+    assert report["steps"]["mean"] == pytest.approx(lengths.mean())
+    half = 1.96 * returns.std(ddof=1) / np.sqrt(3)
+    assert report["return_ext"]["high"] == pytest.approx(returns.mean() + half)
+    assert 0 <= report["success"]["mean"] <= 1
+
+
+def test_plot_writes_the_figures(trained_run, tmp_path):
+    result = invoke("plot", trained_run, "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    assert png_size(tmp_path / "learning_curves.png") == (1500, 400)
+    assert png_size(tmp_path / "run_obstacle_distance.png") == (700, 700)
+    width, height = png_size(tmp_path / "run_episode_paths.png")
+    assert (width, height) == (1200, 400)  # three episodes in one row
+    assert not (tmp_path / "run_mean_frames.png").exists()
+
+
+def test_mean_frames_from_pixel_traces(tmp_path):
+    from opcost_gym.plots import mean_frames
+
+    run = tmp_path / "doom"
+    run.mkdir()
+    frames = np.zeros((4, 60, 80, 3), np.uint8)
+    frames[:2] = 200
+    np.savez(run / "frames.npz", frames=frames, observed=np.array([1, 1, 0, 0]), trace_row=np.arange(4))
+    assert png_size(mean_frames(run, tmp_path / "frames.png")) == (800, 350)
+
+
+def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
+    run = tmp_path / "killed"
+    calls = {"n": 0}
+    original = OpCostPPO.train
+
+    def killed_after_two_updates(self):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt  # the run dies after its checkpoint at step 64
+        original(self)
+
+    monkeypatch.setattr(OpCostPPO, "train", killed_after_two_updates)
+    result = invoke("train", ENV, "--steps", 128, "--checkpoint-every", 32, *TINY, "--out", run)
+    assert result.exit_code != 0 and not (run / "model.zip").exists()
+    assert json.loads((run / "checkpoints/state.json").read_text())["num_timesteps"] == 64
+    monkeypatch.setattr(OpCostPPO, "train", original)
+
+    result = invoke("train", "--resume", run)
+    assert result.exit_code == 0, result.output
+    assert (run / "progress.csv").is_file() and (run / "progress_from_64.csv").is_file()
+    assert OpCostPPO.load(run / "model.zip").num_timesteps == 128
+    result = invoke("train", "--resume", run)
+    assert result.exit_code == 2 and "finished training" in result.output
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("train", "Nope-v0"), "unknown env id 'Nope-v0'"),
+        (("train", ENV, "--steps", 0), "steps must be an integer >= 1"),
+        (("train", ENV, "--lam", -1), "lam must be a finite number >= 0"),
+        (("train", ENV, "--bonus-after", 2), "bonus_after must be a success rate in [0, 1]"),
+        (("train", ENV, "--hp", "colour=red"), "--hp takes KEY=VALUE"),
+        (("train", ENV, "--env-kwargs", "[1]"), "--env-kwargs must be a JSON object"),
+        (("train",), "ENV_ID is needed"),
+        (("eval", "no/such/run"), "no/such/run is not a run folder"),
+        (("plot", "no/such/run"), "no/such/run is not a run folder"),
+        (("sweep", ENV, "--lam", 0.1, "--backend", "slurm"), "backend must be one of"),
+    ],
+)
+def test_bad_input_exits_2_with_a_message(args, message):
+    result = invoke(*args)
+    assert result.exit_code == 2
+    assert message in result.output and "Traceback" not in result.output
+
+
+def test_ray_backend_without_ray(tmp_path):
+    try:
+        import ray  # noqa: F401
+
+        pytest.skip("Ray is installed")
+    except ImportError:
+        pass
+    result = invoke("sweep", ENV, "--lam", 0.1, "--backend", "ray", "--out", tmp_path / "sweep")
+    assert result.exit_code == 2 and "needs Ray: pip install 'opcost_gym[ray]'" in result.output
+    assert not (tmp_path / "sweep").exists()
+
+
+def test_used_and_corrupted_folders(trained_run, tmp_path):
+    before = sorted(p.name for p in trained_run.iterdir())
+    result = invoke("train", ENV, "--out", trained_run)
+    assert result.exit_code == 2 and "is not empty" in result.output
+    assert sorted(p.name for p in trained_run.iterdir()) == before
+
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "config.json").write_text("{not json")
+    result = invoke("eval", broken)
+    assert result.exit_code == 2 and "config.json is corrupted" in result.output
+
+    no_model = tmp_path / "no_model"
+    no_model.mkdir()
+    (no_model / "config.json").write_text((trained_run / "config.json").read_text())
+    (no_model / "checkpoints").mkdir()
+    (no_model / "checkpoints" / "model.zip").write_bytes(b"truncated")
+    result = invoke("eval", no_model)
+    assert result.exit_code == 2 and "model.zip is corrupted" in result.output
+
+
+def test_sweep_tabulates_two_lams(tmp_path):
+    out = tmp_path / "sweep"
+    result = invoke("sweep", ENV, "--lam", 0, "--lam", 0.2, "--seeds", 1, "--steps", 32, "--episodes", 2, *TINY,
+                    "--out", out)
+    assert result.exit_code == 0, result.output
+    table = (out / "sweep.md").read_text().splitlines()
+    assert table[0].startswith("| λ | seeds | episodes | success | return_ext | prediction_rate | energy |")
+    assert [line.split("|")[1].strip() for line in table[2:]] == ["0", "0.2"]
+    csv_lines = (out / "sweep.csv").read_text().splitlines()
+    assert len(csv_lines) == 3 and csv_lines[0].startswith("lam,seeds,episodes,success_mean")
+    for name in ("lam0_seed0", "lam0.2_seed0"):
+        assert (out / name / "eval.json").is_file()

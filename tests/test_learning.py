@@ -1,0 +1,38 @@
+"""Learning tests (slow): the agent learns to predict where prediction suffices."""
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+
+import opcost_gym
+from opcost_gym.sb3 import BonusSchedule, OpCostPolicy, OpCostPPO
+
+
+def evaluate(model, env_id: str, episodes: int = 20) -> tuple[float, float]:
+    env = opcost_gym.make(env_id)
+    successes, rates = [], []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=500 + episode)
+        state, start, done = None, np.ones(1, dtype=bool), False
+        while not done:
+            action, state = model.predict(obs, state, start, deterministic=True)
+            obs, _, terminated, truncated, info = env.step(action)
+            start, done = np.zeros(1, dtype=bool), terminated or truncated
+        successes.append(info["is_success"])
+        rates.append(info["opcost_episode"]["prediction_rate"])
+    return float(np.mean(successes)), float(np.mean(rates))
+
+
+@pytest.mark.slow
+def test_bonus_after_success_teaches_prediction_where_it_suffices():
+    # Empty-5x5 has one fixed layout: after the first observation the route needs no more looking.
+    env_id = "MiniGrid-Empty-5x5-v0"
+    env = make_vec_env(lambda: opcost_gym.make(env_id), n_envs=8, seed=0)
+    model = OpCostPPO(OpCostPolicy, env, n_steps=64, batch_size=256, learning_rate=5e-4, seed=0,
+                      policy_kwargs=dict(hidden_size=64))
+    schedule = BonusSchedule(lam=0.05, after_success=0.9, window=50)
+    model.learn(40_000, callback=schedule)
+    assert schedule.switched_at is not None
+    success, prediction_rate = evaluate(model, env_id)
+    assert success >= 0.95
+    assert prediction_rate >= 0.5
