@@ -11,6 +11,7 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 
 import opcost_gym  # noqa: F401  (registers the ids)
+from opcost_gym.evaluation import episode_steps
 from opcost_gym.sb3 import BonusSchedule, OpCostPolicy, OpCostPPO
 
 ENV_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
@@ -27,12 +28,7 @@ model.learn(args.steps, callback=BonusSchedule(lam=args.lam, after_success=0.8),
 eval_env = gym.make(ENV_ID)
 successes, rates = [], []
 for episode in range(20):
-    obs, _ = eval_env.reset(seed=1000 + episode)
-    state, start, done = None, np.ones(1, dtype=bool), False
-    while not done:
-        action, state = model.predict(obs, state, start, deterministic=True)
-        obs, _, terminated, truncated, info = eval_env.step(action)
-        start, done = np.zeros(1, dtype=bool), terminated or truncated
+    *_, (_, _, info) = episode_steps(model, eval_env, seed=1000 + episode)
     successes.append(info["is_success"])
     rates.append(info["opcost_episode"]["prediction_rate"])
 print(f"success {np.mean(successes):.2f}, prediction rate {np.mean(rates):.2f}")

@@ -2,6 +2,7 @@
 
 * ``evaluate``: plays episodes with fixed seeds and writes ``eval.json``, ``traces.csv`` and, for
   pixel envs, ``frames.npz``.
+* ``episode_steps``: plays one episode of a model, step by step.
 * ``summarize``: per-episode rows to the ``eval.json`` summary (means with 95% intervals).
 * ``env_facts``: what a trace records about the env at a step (position, obstacle distance, door).
 """
@@ -12,14 +13,14 @@ import csv
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import gymnasium as gym
 import numpy as np
 
 from opcost_gym.training import RunError, load_config, load_model, make_env
 
-__all__ = ["evaluate", "summarize", "env_facts", "read_traces", "EVAL_FILE", "TRACES_FILE", "FRAMES_FILE"]
+__all__ = ["evaluate", "episode_steps", "summarize", "env_facts", "read_traces", "EVAL_FILE", "TRACES_FILE", "FRAMES_FILE"]
 
 EVAL_FILE = "eval.json"
 TRACES_FILE = "traces.csv"
@@ -64,6 +65,19 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
+def episode_steps(model, env: gym.Env, seed: int, deterministic: bool = True) -> Iterator[tuple[dict, Any, dict]]:
+    """Plays one episode of a recurrent SB3 ``model`` on ``env`` reset with ``seed``, yielding for each
+    step the ``env_facts`` before it, the action and the step's info."""
+    obs, _ = env.reset(seed=seed)
+    state, start, done = None, np.ones(1, dtype=bool), False
+    while not done:
+        action, state = model.predict(obs, state, start, deterministic=deterministic)
+        facts = env_facts(env)
+        obs, _, terminated, truncated, info = env.step(action)
+        start, done = np.zeros(1, dtype=bool), terminated or truncated
+        yield facts, action, info
+
+
 def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = True) -> dict[str, Any]:
     """Plays ``episodes`` episodes of the run's model (episode ``i`` reset with ``seed + i``) and writes
     ``eval.json``, ``traces.csv`` (one row per step) and, for pixel envs, ``frames.npz``."""
@@ -74,32 +88,23 @@ def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool 
     model = load_model(run)
     env = make_env(config)
     pathway_names = [p.name for p in env.get_wrapper_attr("pathways")]
-    pixel_key = next((key for key in env.observation_space.spaces if key == "screen"), None)
+    has_screen = "screen" in env.observation_space.spaces
     rows: list[dict[str, Any]] = []
     frames, frame_observed, frame_rows = [], [], []
     results = []
     for episode in range(episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        state, start = None, np.ones(1, dtype=bool)
-        done, step, return_ext, info = False, 0, 0.0, {}
-        while not done:
-            action, state = model.predict(obs, state, start, deterministic=deterministic)
-            facts = env_facts(env)
-            obs, _, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
-            start = np.zeros(1, dtype=bool)
+        return_ext, info = 0.0, {}
+        for step, (facts, action, info) in enumerate(episode_steps(model, env, seed + episode, deterministic)):
             return_ext += info["reward_ext"]
-            row = {
+            rows.append({
                 "episode": episode, "step": step, **facts,
                 "op": info["op"], "pathway": pathway_names[info["op"]], "observed": int(info["observed"]),
                 "action": int(np.asarray(action)[1]), "reward_ext": info["reward_ext"], "reward_ops": info["reward_ops"],
-            }
-            rows.append(row)
-            if pixel_key and step % FRAME_EVERY == 0:
+            })
+            if has_screen and step % FRAME_EVERY == 0:
                 frames.append(env.get_wrapper_attr("last_screen"))
                 frame_observed.append(int(info["observed"]))
                 frame_rows.append(len(rows) - 1)
-            step += 1
         summary = info["opcost_episode"]
         results.append({
             "success": float(info["is_success"]) if "is_success" in info else None,

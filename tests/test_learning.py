@@ -5,6 +5,7 @@ import pytest
 from stable_baselines3.common.env_util import make_vec_env
 
 import opcost_gym
+from opcost_gym.evaluation import episode_steps
 from opcost_gym.sb3 import BonusSchedule, OpCostPolicy, OpCostPPO
 
 
@@ -12,12 +13,7 @@ def evaluate(model, env_id: str, episodes: int = 20) -> tuple[float, float]:
     env = opcost_gym.make(env_id)
     successes, rates = [], []
     for episode in range(episodes):
-        obs, _ = env.reset(seed=500 + episode)
-        state, start, done = None, np.ones(1, dtype=bool), False
-        while not done:
-            action, state = model.predict(obs, state, start, deterministic=True)
-            obs, _, terminated, truncated, info = env.step(action)
-            start, done = np.zeros(1, dtype=bool), terminated or truncated
+        *_, (_, _, info) = episode_steps(model, env, seed=500 + episode)
         successes.append(info["is_success"])
         rates.append(info["opcost_episode"]["prediction_rate"])
     return float(np.mean(successes)), float(np.mean(rates))
