@@ -31,9 +31,9 @@ FRAME_EVERY = 4
 
 def env_facts(env: gym.Env) -> dict[str, Any]:
     """Facts about the env's current state for a trace: agent position and direction in MiniGrid,
-    the distance to the nearest obstacle in Dynamic-Obstacles, whether the agent is at a door in
-    MultiRoom."""
-    from opcost_gym.envs.minigrid import at_door, obstacle_distance
+    the distance to the nearest obstacle in Dynamic-Obstacles; in MultiRoom, whether the agent is on or
+    facing a door and the distance to the nearest door."""
+    from opcost_gym.envs.minigrid import at_door, door_distance, obstacle_distance
 
     unwrapped = env.unwrapped
     facts: dict[str, Any] = {}
@@ -44,6 +44,7 @@ def env_facts(env: gym.Env) -> dict[str, Any]:
         facts["obstacle_distance"] = obstacle_distance(env)
     if hasattr(unwrapped, "rooms"):
         facts["at_door"] = int(at_door(env))
+        facts["door_distance"] = door_distance(env)
     return facts
 
 

@@ -1,6 +1,7 @@
 """Sweeps over ``lam`` and seeds: a train-and-evaluate job per pair, in local processes or on Ray.
 
-* ``sweep``: runs the jobs and writes ``sweep.csv`` and ``sweep.md``, one row per ``lam``.
+* ``run_jobs``: trains and evaluates a list of configs, each into its own run folder.
+* ``sweep``: runs the jobs of every ``lam`` and seed and writes ``sweep.csv`` and ``sweep.md``.
 * ``aggregate``: the table's rows from the jobs' ``eval.json`` files.
 """
 
@@ -20,7 +21,7 @@ import numpy as np
 from opcost_gym.evaluation import EVAL_FILE, evaluate
 from opcost_gym.training import RunError, TrainConfig, train
 
-__all__ = ["sweep", "aggregate", "BACKENDS", "run_name"]
+__all__ = ["sweep", "run_jobs", "aggregate", "BACKENDS", "run_name"]
 
 BACKENDS = ("local", "ray")
 _COLUMNS = ("success", "return_ext", "prediction_rate", "energy")
@@ -87,26 +88,42 @@ def sweep(
 ) -> list[dict[str, Any]]:
     """Trains and evaluates ``base`` for every ``lam`` and seeds ``base.seed .. base.seed + seeds - 1``,
     each into ``out/lam<lam>_seed<seed>``, then writes the aggregated ``sweep.csv`` and ``sweep.md``."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
     if not lams or seeds < 1:
         raise ValueError(f"a sweep needs at least one lam and seeds >= 1, actual values: {lams}, {seeds}")
-    ray = _import_ray() if backend == "ray" else None
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise RunError(f"{out} is not empty; choose a new folder for the sweep")
     configs = [dataclasses.replace(base, lam=lam, seed=base.seed + s) for lam in lams for s in range(seeds)]
-    jobs = [(dataclasses.asdict(c), str(out / run_name(c)), episodes, eval_seed) for c in configs]
-    out.mkdir(parents=True, exist_ok=True)
+    runs = run_jobs({out / run_name(c): c for c in configs}, episodes, eval_seed, backend, workers, progress)
+    rows = aggregate(runs)
+    _write_tables(rows, out)
+    return rows
+
+
+def run_jobs(
+    jobs: dict[Path, TrainConfig],
+    episodes: int = 100,
+    eval_seed: int = 10_000,
+    backend: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+) -> list[Path]:
+    """Trains and evaluates each config into its run folder (which must not exist yet), ``workers``
+    at a time (default: one per core), locally or on Ray. Returns the run folders."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
+    ray = _import_ray() if backend == "ray" else None
+    for run in jobs:
+        if run.exists() and any(run.iterdir()):
+            raise RunError(f"{run} is not empty; choose a new folder")
+    arguments = [(dataclasses.asdict(config), str(run), episodes, eval_seed) for run, config in jobs.items()]
     if ray is not None:
         ray.init(ignore_reinit_error=True)
         remote_job = ray.remote(num_cpus=1)(_job)
-        runs = ray.get([remote_job.remote(*job) for job in jobs])
+        ray.get([remote_job.remote(*job) for job in arguments])
     else:
-        runs = _run_locally(jobs, workers or min(len(jobs), os.cpu_count() or 1), progress)
-    rows = aggregate([Path(run) for run in runs])
-    _write_tables(rows, out)
-    return rows
+        _run_locally(arguments, workers or min(len(arguments), os.cpu_count() or 1), progress)
+    return list(jobs)
 
 
 def _run_locally(jobs, workers: int, progress: bool) -> list[str]:

@@ -4,7 +4,8 @@
 * ``train``: trains a new run into an empty folder, or resumes a killed one from its last checkpoint.
 * ``RunError``: a problem with a run folder (used, missing, corrupted), for the command line to report.
 
-A run folder holds ``config.json``, ``model.zip`` (when finished), ``checkpoints/`` (the latest
+A run folder holds ``config.json``, ``model.zip`` and ``run.json`` (steps, training seconds and when
+the bonus came on; both written when training finishes), ``checkpoints/`` (the latest
 model and its ``state.json``), ``monitor/`` (SB3 ``Monitor`` CSVs), ``progress.csv`` (and a
 ``progress_from_<step>.csv`` for each resume) and ``tb/`` (TensorBoard).
 """
@@ -16,6 +17,7 @@ import json
 import math
 import os
 import platform
+import time
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -25,12 +27,14 @@ import gymnasium as gym
 
 from opcost_gym.envs.random_gate import RandomGate
 from opcost_gym.pathways import COST_FORMS
+from opcost_gym.sb3.callbacks import BONUS_METRICS
 
 __all__ = ["TrainConfig", "RunError", "train", "load_config", "load_model", "make_env", "ALGOS"]
 
 ALGOS = ("opcost-ppo", "recurrent-ppo")
 CONFIG_FILE = "config.json"
 MODEL_FILE = "model.zip"
+RUN_FILE = "run.json"
 CHECKPOINT_DIR = "checkpoints"
 _PACKAGES = ("opcost_gym", "gymnasium", "minigrid", "vizdoom", "stable_baselines3", "sb3_contrib", "torch", "numpy")
 
@@ -54,7 +58,9 @@ class TrainConfig:
     lam: float = 0.0
     """Weight of the operation reward once the bonus is on."""
     bonus_after: float | None = None
-    """Success rate over ``bonus_window`` episodes that switches ``lam`` on; ``None``: on from the start."""
+    """Mean over ``bonus_window`` episodes of ``bonus_metric`` that switches ``lam`` on; ``None``: on from the start."""
+    bonus_metric: str = "success"
+    """``success`` (the success rate) or ``return`` (the episode return, for envs without success)."""
     bonus_window: int = 100
     bonus_ramp: int = 0
     """Env steps over which ``lam`` rises once switched on."""
@@ -97,7 +103,9 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, actual value: {value!r}")
-        if self.bonus_after is not None and not 0 <= self.bonus_after <= 1:
+        if self.bonus_metric not in BONUS_METRICS:
+            raise ValueError(f"bonus_metric must be one of {BONUS_METRICS}, actual value: {self.bonus_metric!r}")
+        if self.bonus_metric == "success" and self.bonus_after is not None and not 0 <= self.bonus_after <= 1:
             raise ValueError(f"bonus_after must be a success rate in [0, 1], actual value: {self.bonus_after!r}")
         if self.random_gate is not None and not 0 <= self.random_gate <= 1:
             raise ValueError(f"random_gate must be a probability in [0, 1], actual value: {self.random_gate!r}")
@@ -178,7 +186,7 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _checkpoint_callback(run: Path, every: int, schedule):
+def _checkpoint_callback(run: Path, every: int, schedule, previous_seconds: float):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Checkpoint(BaseCallback):
@@ -201,10 +209,15 @@ def _checkpoint_callback(run: Path, every: int, schedule):
             folder.mkdir(exist_ok=True)
             self.model.save(folder / "model.tmp.zip")
             os.replace(folder / "model.tmp.zip", folder / MODEL_FILE)
-            state = {"num_timesteps": self.num_timesteps, "bonus_switched_at": schedule.switched_at}
+            state = {
+                "num_timesteps": self.num_timesteps,
+                "bonus_switched_at": schedule.switched_at,
+                "train_seconds": time.perf_counter() - started + previous_seconds,
+            }
             _write_atomic(folder / "state.json", json.dumps(state))
             self.last = self.num_timesteps
 
+    started = time.perf_counter()
     return Checkpoint()
 
 
@@ -266,13 +279,17 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
     model.set_logger(Logger(str(out), [CSVOutputFormat(str(out / csv_name)), TensorBoardOutputFormat(str(out / "tb"))]))
 
     schedule = BonusSchedule(config.lam, after_success=config.bonus_after, window=config.bonus_window,
-                             ramp_steps=config.bonus_ramp)
+                             ramp_steps=config.bonus_ramp, metric=config.bonus_metric)
     schedule.switched_at = state["bonus_switched_at"]
-    checkpoint = _checkpoint_callback(out, config.checkpoint_every, schedule)
+    checkpoint = _checkpoint_callback(out, config.checkpoint_every, schedule, state.get("train_seconds", 0.0))
     callbacks = [schedule, checkpoint] + ([OpCostMetrics()] if config.algo == "recurrent-ppo" else [])
     remaining = config.steps - state["num_timesteps"]
+    start = time.perf_counter()
     if remaining > 0:
         model.learn(remaining, callback=callbacks, reset_num_timesteps=not resume, progress_bar=progress_bar)
     model.save(out / MODEL_FILE)
+    seconds = time.perf_counter() - start + state.get("train_seconds", 0.0)
+    summary = {"num_timesteps": model.num_timesteps, "train_seconds": seconds, "bonus_switched_at": schedule.switched_at}
+    _write_atomic(out / RUN_FILE, json.dumps(summary, indent=2))
     env.close()
     return model

@@ -16,7 +16,7 @@ from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 
 from opcost_gym.wrapper import OpCostWrapper
 
-__all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room", "goal_distance", "obstacle_distance", "at_door"]
+__all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room", "goal_distance", "obstacle_distance", "door_distance", "at_door"]
 
 
 class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -122,6 +122,14 @@ def obstacle_distance(env: gym.Env) -> int:
     x, y = env.unwrapped.agent_pos
     positions = (obstacle.cur_pos for obstacle in env.unwrapped.obstacles)
     return min(abs(int(x) - int(ox)) + abs(int(y) - int(oy)) for ox, oy in positions)
+
+
+def door_distance(env: gym.Env) -> int:
+    """Manhattan distance from the agent to the nearest door of a MultiRoom env."""
+    grid = env.unwrapped.grid
+    x, y = (int(v) for v in env.unwrapped.agent_pos)
+    doors = [(i % grid.width, i // grid.width) for i, cell in enumerate(grid.grid) if cell is not None and cell.type == "door"]
+    return min(abs(x - dx) + abs(y - dy) for dx, dy in doors)
 
 
 def at_door(env: gym.Env) -> bool:

@@ -1,0 +1,134 @@
+"""What the reproduction scripts share: running a list of experiments, turning their evaluations into
+rows of ``benchmarks/RESULTS.md``, and the success-vs-prediction-rate frontier figure.
+
+Each script trains into ``benchmarks/results/<env>/<experiment>/``. A run folder that already holds a
+``model.zip`` is not trained again, nor one with an ``eval.json`` evaluated again (delete them to
+redo that step), so a script can be re-run to add experiments and re-tabulate.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from opcost_gym.evaluation import EVAL_FILE, evaluate  # noqa: E402
+from opcost_gym.plots import plot_runs  # noqa: E402
+from opcost_gym.sweep import run_jobs  # noqa: E402
+from opcost_gym.training import MODEL_FILE, RUN_FILE, TrainConfig  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+RESULTS_MD = Path(__file__).resolve().parents[1] / "RESULTS.md"
+EVAL_SEED = 10_000
+
+
+@dataclass
+class Experiment:
+    """One row of the table: a method, its training config and the paper's figure beside it."""
+
+    name: str
+    method: str
+    config: TrainConfig
+    paper: str
+
+
+def run_experiments(env_slug: str, experiments: list[Experiment], episodes: int) -> list[dict]:
+    """Trains the experiments not trained yet (two at a time), evaluates all on ``episodes`` episodes
+    with fixed seeds, writes their figures and rows, and rebuilds ``RESULTS.md``."""
+    folder = RESULTS / env_slug
+    pending = {folder / e.name: e.config for e in experiments if not (folder / e.name / MODEL_FILE).is_file()}
+    if pending:
+        run_jobs(pending, episodes=episodes, eval_seed=EVAL_SEED, workers=2)
+    rows = []
+    for experiment in experiments:
+        run = folder / experiment.name
+        if run not in pending and not (run / EVAL_FILE).is_file():
+            evaluate(run, episodes=episodes, seed=EVAL_SEED)
+        plot_runs([run], run / "figures")
+        rows.append(result_row(run, experiment))
+    (folder / "rows.json").write_text(json.dumps(rows, indent=2))
+    learning_curves = [folder / e.name for e in experiments if e.method.startswith("OpCostPPO")]
+    plot_runs(learning_curves, folder / "figures")
+    frontier(rows, folder / "figures" / "frontier.png")
+    write_results_md()
+    return rows
+
+
+def result_row(run: Path, experiment: Experiment) -> dict:
+    report = json.loads((run / EVAL_FILE).read_text())
+    summary = json.loads((run / RUN_FILE).read_text())
+    config = experiment.config
+    observe_energy = float(config.k)  # the default observe pathway's energy
+    saved = [1 - e["energy"] / (observe_energy * e["steps"]) for e in report["per_episode"]]
+    return {
+        "env": config.env_id,
+        "method": experiment.method,
+        "lam": config.lam,
+        "success": report.get("success"),
+        "return_ext": report["return_ext"],
+        "prediction_rate": report["prediction_rate"],
+        "energy_saved": float(np.mean(saved)),
+        "episodes": report["episodes"],
+        "steps": summary["num_timesteps"],
+        "bonus_switched_at": summary["bonus_switched_at"],
+        "seeds": 1,
+        "train_minutes": summary["train_seconds"] / 60,
+        "command": "python " + " ".join(shlex.quote(a) for a in [sys.argv[0]] + sys.argv[1:]),
+        "paper": experiment.paper,
+        "run": str(run.relative_to(RESULTS.parent)),
+    }
+
+
+def frontier(rows: list[dict], path: Path) -> None:
+    """Success (or return) against prediction rate, a point per experiment."""
+    metric = "success" if all(row["success"] for row in rows) else "return_ext"
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for row in rows:
+        value = row[metric]
+        ax.errorbar(row["prediction_rate"]["mean"], value["mean"],
+                    yerr=[[value["mean"] - value["low"]], [value["high"] - value["mean"]]], fmt="o", capsize=3)
+        ax.annotate(f"{row['method']} λ={row['lam']:g}", (row["prediction_rate"]["mean"], value["mean"]),
+                    fontsize=7, xytext=(4, 4), textcoords="offset points")
+    ax.set_xlabel("prediction rate")
+    ax.set_ylabel("success rate" if metric == "success" else "extrinsic return")
+    ax.set_xlim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.set_title(rows[0]["env"], fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _cell(value: dict | None) -> str:
+    return "–" if value is None else f"{value['mean']:.2f} [{value['low']:.2f}, {value['high']:.2f}]"
+
+
+def write_results_md() -> None:
+    """Rebuilds the table from every ``rows.json`` under ``benchmarks/results``, keeping the text
+    above the table's marker."""
+    marker = "<!-- table -->"
+    head = RESULTS_MD.read_text().split(marker)[0] if RESULTS_MD.is_file() else "# Results\n\n"
+    lines = [
+        "| env | method | λ | success | extrinsic return | prediction rate | energy saved | steps | seeds | train min | paper |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    commands = []
+    for rows_file in sorted(RESULTS.glob("*/rows.json")):
+        for row in json.loads(rows_file.read_text()):
+            lines.append(
+                f"| {row['env'].removeprefix('OpCost-')} | {row['method']} | {row['lam']:g} | {_cell(row['success'])} | "
+                f"{_cell(row['return_ext'])} | {_cell(row['prediction_rate'])} | {row['energy_saved']:.2f} | "
+                f"{row['steps']} | {row['seeds']} | {row['train_minutes']:.1f} | {row['paper']} |"
+            )
+            commands.append(row["command"])
+    runs = "\n".join(f"- `{command}`" for command in dict.fromkeys(commands))
+    RESULTS_MD.write_text(f"{head}{marker}\n" + "\n".join(lines) + f"\n\nCommands that produced the rows:\n\n{runs}\n")

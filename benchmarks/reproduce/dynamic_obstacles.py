@@ -1,0 +1,72 @@
+"""Paper section 3.1: Dynamic-Obstacles 8x8, and the questions the paper leaves open.
+
+Trains (one seed each) the two-stream agent with lam = 0 and two lam > 0 switched on once the rolling
+success rate reaches 0.8; single-stream RecurrentPPO at the same lam; the asynchronous setting
+(observing takes k = 2 ticks) with lam = 0; and a random gate at the learned gate's prediction rate.
+Evaluates each on 100 episodes with fixed seeds and writes rows, figures and the obstacle-distance
+analysis under benchmarks/results/dynamic_obstacles/.
+
+    python benchmarks/reproduce/dynamic_obstacles.py --steps 150000
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+import numpy as np
+
+from _common import RESULTS, Experiment, run_experiments
+from opcost_gym.evaluation import read_traces
+from opcost_gym.training import TrainConfig
+
+ENV_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
+PAPER = "Fig. 3.3: about half the observations replaced by predictions, goal still reached"
+SLUG = "dynamic_obstacles"
+
+
+def obstacle_analysis(run) -> dict:
+    """Prediction rate per distance to the nearest obstacle, and their correlation over steps."""
+    rows = read_traces(run)
+    distance = np.array([row["obstacle_distance"] for row in rows])
+    predicted = 1 - np.array([row["observed"] for row in rows])
+    per_distance = {int(d): {"steps": int((distance == d).sum()), "prediction_rate": float(predicted[distance == d].mean())}
+                    for d in np.unique(distance)}
+    correlation = float(np.corrcoef(distance, predicted)[0, 1]) if predicted.std() > 0 else None
+    return {"per_distance": per_distance, "pearson_distance_vs_predict": correlation}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=150_000)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--lams", type=float, nargs=2, default=[0.02, 0.2])
+    parser.add_argument("--cost-form", default="penalty")
+    args = parser.parse_args()
+
+    base = TrainConfig(ENV_ID, steps=args.steps, n_envs=16, bonus_after=0.8, cost_form=args.cost_form,
+                       gate_ent_coef=0.05, checkpoint_every=20_000)
+    low, high = args.lams
+    experiments = [
+        Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), PAPER),
+        Experiment(f"opcost_lam{low:g}", "OpCostPPO", dataclasses.replace(base, lam=low), PAPER),
+        Experiment(f"opcost_lam{high:g}", "OpCostPPO", dataclasses.replace(base, lam=high), PAPER),
+        Experiment(f"recurrentppo_lam{high:g}", "RecurrentPPO (single stream)",
+                   dataclasses.replace(base, lam=high, algo="recurrent-ppo"), "not in the paper"),
+        Experiment("async_k2_lam0", "OpCostPPO, asynchronous k=2", dataclasses.replace(base, lam=0.0, bonus_after=None,
+                   asynchronous=True), "not in the paper (its future work)"),
+    ]
+    rows = run_experiments(SLUG, experiments, args.episodes)
+    learned = max(rows[1:3], key=lambda row: row["prediction_rate"]["mean"])
+    rate = round(learned["prediction_rate"]["mean"], 2)
+    experiments.append(Experiment(f"random_gate_p{rate:g}", f"random gate (p = {rate:g})",
+                                  dataclasses.replace(base, lam=0.0, bonus_after=None, random_gate=rate),
+                                  "not in the paper"))
+    run_experiments(SLUG, experiments, args.episodes)
+    analysis = {experiment.name: obstacle_analysis(RESULTS / SLUG / experiment.name) for experiment in experiments}
+    (RESULTS / SLUG / "obstacle_analysis.json").write_text(json.dumps(analysis, indent=2))
+
+
+if __name__ == "__main__":
+    main()

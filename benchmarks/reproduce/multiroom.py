@@ -1,0 +1,58 @@
+"""Paper section 3.2: MultiRoom N4-S5 (four rooms) and N6-S6.
+
+Trains (one seed each) the two-stream agent with lam = 0 and with two lam > 0 switched on once the
+rolling success rate reaches 0.8, evaluates each on 100 episodes with fixed seeds, and reports the
+observe rate at and next to doors (door distance <= 1) against inside rooms.
+
+    python benchmarks/reproduce/multiroom.py --layout N4-S5 --steps 150000
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+import numpy as np
+
+from _common import RESULTS, Experiment, run_experiments
+from opcost_gym.evaluation import read_traces
+from opcost_gym.training import TrainConfig
+
+PAPER = "Fig. 3.5/3.6: goal reached; predicts inside rooms, observes at doors"
+
+
+def door_analysis(run) -> dict:
+    rows = read_traces(run)
+    near = np.array([row["door_distance"] <= 1 for row in rows])
+    observed = np.array([row["observed"] for row in rows])
+    return {
+        "observe_rate_at_or_next_to_doors": float(observed[near].mean()) if near.any() else None,
+        "observe_rate_inside_rooms": float(observed[~near].mean()) if (~near).any() else None,
+        "steps_at_or_next_to_doors": int(near.sum()),
+        "steps_inside_rooms": int((~near).sum()),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--layout", choices=["N4-S5", "N6-S6"], default="N4-S5")
+    parser.add_argument("--steps", type=int, default=150_000)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--lams", type=float, nargs=2, default=[0.02, 0.2])
+    args = parser.parse_args()
+
+    env_id = f"OpCost-MiniGrid-MultiRoom-{args.layout}-v0"
+    slug = f"multiroom_{args.layout.lower().replace('-', '')}"
+    base = TrainConfig(env_id, steps=args.steps, n_envs=16, bonus_after=0.8, cost_form="penalty",
+                       gate_ent_coef=0.05, checkpoint_every=20_000)
+    experiments = [Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), PAPER)]
+    experiments += [Experiment(f"opcost_lam{lam:g}", "OpCostPPO", dataclasses.replace(base, lam=lam), PAPER)
+                    for lam in args.lams]
+    run_experiments(slug, experiments, args.episodes)
+    analysis = {experiment.name: door_analysis(RESULTS / slug / experiment.name) for experiment in experiments}
+    (RESULTS / slug / "door_analysis.json").write_text(json.dumps(analysis, indent=2))
+
+
+if __name__ == "__main__":
+    main()
