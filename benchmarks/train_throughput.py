@@ -81,7 +81,9 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=4)
     parser.add_argument("--hidden", type=int, default=128)
     parser.add_argument("--bias-predict", type=float, default=0.0, help="initial gate logit of predict over observe")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (more than 1 contends with the envs on 2 cores)")
     args = parser.parse_args()
+    th.set_num_threads(args.threads)
     th.manual_seed(0)
     print(
         f"env={ENV_ID} rounds={args.rounds} steps/round={args.steps} n_envs={args.n_envs} n_steps={args.n_steps} "

@@ -40,7 +40,7 @@ def measure(env_id: str, rounds: int, steps: int) -> dict[str, float]:
     if env_id.startswith("MiniGrid"):
         inner = MiniGridAdapter(inner)  # drops the mission text, which cannot be masked
     wrapped = opcost_gym.OpCostWrapper(inner)
-    actions = list(np.random.default_rng(0).integers(raw.action_space.n, size=steps))
+    actions = [int(a) for a in np.random.default_rng(0).integers(raw.action_space.n, size=steps)]
     raw_rates, wrapped_rates = [], []
     for _ in range(rounds):
         raw_rates.append(steps_per_second(raw, actions, wrapped=False))

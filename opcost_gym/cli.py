@@ -17,7 +17,7 @@ app = typer.Typer(
 )
 
 DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
-DEMO_LAMS = (0.0, 0.05)
+DEMO_LAMS = (0.0, 0.015)
 
 
 def _fail(message: str) -> None:
@@ -123,12 +123,12 @@ def eval_command(
     run: Path = typer.Argument(..., help="run folder"),
     episodes: int = typer.Option(100),
     seed: int = typer.Option(10_000, help="episode i is reset with seed + i"),
-    stochastic: bool = typer.Option(False, "--stochastic", help="sample actions instead of taking the likeliest"),
+    deterministic: bool = typer.Option(False, "--deterministic", help="take each head's likeliest action instead of sampling"),
 ):
     """Evaluate a run into eval.json (95% intervals) and per-step traces."""
     from opcost_gym.evaluation import evaluate
 
-    report = _guard(lambda: evaluate(run, episodes=episodes, seed=seed, deterministic=not stochastic))
+    report = _guard(lambda: evaluate(run, episodes=episodes, seed=seed, deterministic=deterministic))
     _print_eval(report, run)
 
 
@@ -177,11 +177,11 @@ def sweep(
 
 @app.command()
 def demo(
-    steps: int = typer.Option(80_000, help="env steps per run"),
+    steps: int = typer.Option(120_000, help="env steps per run"),
     episodes: int = typer.Option(50, help="evaluation episodes per run"),
     out: Path = typer.Option(Path("runs/demo"), help="demo folder (replaced if it holds an earlier demo)"),
 ):
-    """Train lam = 0 and lam = 0.05 on Dynamic-Obstacles side by side, evaluate them and plot."""
+    """Train lam = 0 and lam = 0.015 on Dynamic-Obstacles side by side, evaluate them and plot."""
     import dataclasses
     import shutil
 
@@ -194,7 +194,7 @@ def demo(
     demo_files = {run.name for run in runs} | {"figures", "sweep.csv", "sweep.md", "demo.json"}
     if out.is_dir() and {path.name for path in out.iterdir()} <= demo_files:
         shutil.rmtree(out)  # an earlier demo, finished or not
-    typer.echo(f"demo: {DEMO_ENV}, lam {DEMO_LAMS}, {steps} steps each, bonus on at success 0.8; about 5 minutes")
+    typer.echo(f"demo: {DEMO_ENV}, lam {DEMO_LAMS}, {steps} steps each, bonus on at success 0.8; about 7 minutes")
     start = time.perf_counter()
     rows = _guard(lambda: run_sweep(base, list(DEMO_LAMS), 1, out, episodes=episodes))
     written, _ = plot_runs(runs, out / "figures")

@@ -79,14 +79,19 @@ def episode_steps(model, env: gym.Env, seed: int, deterministic: bool = True) ->
         yield facts, action, info
 
 
-def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = True) -> dict[str, Any]:
+def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = False) -> dict[str, Any]:
     """Plays ``episodes`` episodes of the run's model (episode ``i`` reset with ``seed + i``) and writes
-    ``eval.json``, ``traces.csv`` (one row per step) and, for pixel envs, ``frames.npz``."""
+    ``eval.json``, ``traces.csv`` (one row per step) and, for pixel envs, ``frames.npz``.
+
+    Actions are sampled from the policy as trained (the model's random generators seeded with
+    ``seed``), or with ``deterministic`` the likeliest of each head: an argmax gate is another gate,
+    one that observes whenever observing is the likelier choice."""
     if episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, actual value: {episodes!r}")
     run = Path(run)
     config = load_config(run)
     model = load_model(run)
+    model.set_random_seed(seed)
     env = make_env(config)
     pathway_names = [p.name for p in env.get_wrapper_attr("pathways")]
     has_screen = "screen" in env.observation_space.spaces

@@ -98,6 +98,7 @@ def obstacle_distance(run: Path, path: Path) -> Path:
         bottom.text(d, rate + 0.02, str(int((distance == d).sum())), ha="center", fontsize=8)
     bottom.set_ylim(0, 1.1)
     bottom.set_ylabel("prediction rate")
+    bottom.set_title("prediction rate by distance (above each bar: steps at that distance)", fontsize=9)
     bottom.set_xlabel("distance to the nearest obstacle (cells)")
     fig.tight_layout()
     return _save(fig, path)

@@ -78,7 +78,8 @@ class TrainConfig:
     gamma: float = 0.99
     ent_coef: float = 0.01
     """Entropy weight of the actor (and of the whole policy for ``recurrent-ppo``)."""
-    gate_ent_coef: float = 0.01
+    gate_ent_coef: float = 0.05
+    """Entropy weight of the gate; at 0.01 the gate settles on observing before the bonus comes on."""
     hidden_size: int = 128
     update_rule: str = "replace"
     checkpoint_every: int = 10_000

@@ -101,7 +101,6 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.pathways = _check_pathways(default_pathways(k, asynchronous) if pathways is None else pathways)
         self.cost_form = cost_form
         self._ops_rewards = ops_rewards(self.pathways, cost_form)
-        self._energies = tuple(p.energy_cost for p in self.pathways)
         self.lam = lam
         if masked_obs not in MASKED_OBS:
             raise ValueError(f"masked_obs must be one of {MASKED_OBS}, actual value: {masked_obs!r}")
@@ -119,6 +118,9 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
 
         self.action_space = _augment_action_space(inner_action_space, len(self.pathways))
+        self._discrete_inner = isinstance(inner_action_space, spaces.Discrete)
+        self._action_shape = self.action_space.shape
+        self._bounds = None  # the MultiDiscrete bounds (low, high) of each entry, for a fast check
         if isinstance(self.action_space, spaces.MultiDiscrete):
             self._bounds = [(int(low), int(low + n)) for low, n in zip(self.action_space.start, self.action_space.nvec)]
         self._flatten_prev_action = not isinstance(inner_action_space, _PLAIN_ACTION_SPACES)
@@ -149,6 +151,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"'mission'), actual value: {env.observation_space}"
             ) from error
         self._zero_prev_action = create_zero_array(prev_action_space)
+        self._observed_flags = (np.zeros(1, np.int8), np.ones(1, np.int8))
         self._reset_op = next(i for i, p in enumerate(self.pathways) if p.observes)
         self._last_obs = self._zero_obs
         self._episode = _EpisodeTally(len(self.pathways))
@@ -161,12 +164,12 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     @lam.setter
     def lam(self, value: float):
         try:
-            value = float(value)
+            number = float(value)
         except (TypeError, ValueError):
-            value = math.nan
-        if not math.isfinite(value):
+            number = math.nan
+        if not math.isfinite(number):
             raise ValueError(f"lam must be a finite float, actual value: {value!r}")
-        self._lam = value
+        self._lam = number
 
     def set_lam(self, value: float) -> None:
         """Sets ``lam``; reachable through SB3's ``VecEnv.env_method("set_lam", value)``."""
@@ -203,26 +206,26 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
         reward_ops = self._ops_rewards[op]
         self._episode.add(op, pathway.observes, ticks, pathway.energy_cost)
-        info = dict(info)
-        info.update(
-            reward_ext=reward_ext,
-            reward_ops=reward_ops,
-            op=op,
-            observed=pathway.observes,
-            ticks=ticks,
-            energy=pathway.energy_cost,
-        )
+        info = {
+            **info,
+            "reward_ext": reward_ext,
+            "reward_ops": reward_ops,
+            "op": op,
+            "observed": pathway.observes,
+            "ticks": ticks,
+            "energy": pathway.energy_cost,
+        }
         if terminated or truncated:
             info["opcost_episode"] = self._episode.summary([p.name for p in self.pathways])
         reward = reward_ext + self._lam * reward_ops
         return self._augment(delivered, op, pathway.observes, prev_action), reward, terminated, truncated, info
 
     def _split_action(self, action) -> tuple[int, Any]:
-        if isinstance(self.action_space, spaces.MultiDiscrete):
+        if self._bounds is not None:
             values = np.asarray(action)
-            items = values.tolist() if values.shape == self.action_space.shape else ()
+            items = values.tolist() if values.shape == self._action_shape else ()
             if items and all(type(v) is int and low <= v < high for v, (low, high) in zip(items, self._bounds)):
-                if isinstance(self.env.action_space, spaces.Discrete):
+                if self._discrete_inner:
                     return items[0], items[1]
                 return items[0], np.array(items[1:], dtype=self.env.action_space.dtype)
         elif self.action_space.contains(action):
@@ -231,7 +234,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _augment(self, obs, op: int, observed: bool, prev_action) -> dict[str, Any]:
         augmented = dict(obs) if self._merge_obs else {"obs": obs}
-        augmented["observed"] = np.array([observed], dtype=np.int8)
+        augmented["observed"] = self._observed_flags[observed].copy()
         augmented["op"] = np.int64(op)
         augmented["prev_action"] = prev_action
         return augmented

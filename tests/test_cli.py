@@ -186,3 +186,15 @@ def test_sweep_tabulates_two_lams(tmp_path):
     assert len(csv_lines) == 3 and csv_lines[0].startswith("lam,seeds,episodes,success_mean")
     for name in ("lam0_seed0", "lam0.2_seed0"):
         assert (out / name / "eval.json").is_file()
+
+
+def test_demo_trains_evaluates_and_plots(tmp_path):
+    out = tmp_path / "demo"
+    result = invoke("demo", "--steps", 32, "--episodes", 2, "--out", out)
+    assert result.exit_code == 0, result.output
+    for name in ("lam0_seed0", "lam0.05_seed0"):
+        assert (out / name / "eval.json").is_file()
+    assert png_size(out / "figures" / "learning_curves.png") == (1500, 400)
+    assert "figure:" in result.output and (out / "sweep.md").is_file()
+    again = invoke("demo", "--steps", 32, "--episodes", 2, "--out", out)  # replaces the earlier demo
+    assert again.exit_code == 0, again.output

@@ -41,12 +41,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=150_000)
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--lams", type=float, nargs=2, default=[0.02, 0.2])
-    parser.add_argument("--cost-form", default="penalty")
+    parser.add_argument("--lams", type=float, nargs=2, default=[0.01, 0.02])
+    parser.add_argument("--cost-form", default="bonus")
     args = parser.parse_args()
 
     base = TrainConfig(ENV_ID, steps=args.steps, n_envs=16, bonus_after=0.8, cost_form=args.cost_form,
-                       gate_ent_coef=0.05, checkpoint_every=20_000)
+                       checkpoint_every=20_000)
     low, high = args.lams
     experiments = [
         Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), PAPER),

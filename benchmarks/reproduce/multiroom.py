@@ -39,13 +39,12 @@ def main() -> None:
     parser.add_argument("--layout", choices=["N4-S5", "N6-S6"], default="N4-S5")
     parser.add_argument("--steps", type=int, default=150_000)
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--lams", type=float, nargs=2, default=[0.02, 0.2])
+    parser.add_argument("--lams", type=float, nargs=2, default=[0.005, 0.01])
     args = parser.parse_args()
 
     env_id = f"OpCost-MiniGrid-MultiRoom-{args.layout}-v0"
     slug = f"multiroom_{args.layout.lower().replace('-', '')}"
-    base = TrainConfig(env_id, steps=args.steps, n_envs=16, bonus_after=0.8, cost_form="penalty",
-                       gate_ent_coef=0.05, checkpoint_every=20_000)
+    base = TrainConfig(env_id, steps=args.steps, n_envs=16, bonus_after=0.8, checkpoint_every=20_000)
     experiments = [Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), PAPER)]
     experiments += [Experiment(f"opcost_lam{lam:g}", "OpCostPPO", dataclasses.replace(base, lam=lam), PAPER)
                     for lam in args.lams]

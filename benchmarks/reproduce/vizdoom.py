@@ -43,12 +43,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--bonus-after", type=float, default=3.0, help="mean return that switches the bonus on")
-    parser.add_argument("--lams", type=float, nargs=2, default=[0.02, 0.2])
+    parser.add_argument("--lams", type=float, nargs=2, default=[0.002, 0.005])
     args = parser.parse_args()
 
     base = TrainConfig(ENV_ID, steps=args.steps, n_envs=8, n_steps=128, batch_size=256, bonus_after=args.bonus_after,
-                       bonus_metric="return", bonus_window=20, cost_form="penalty", gate_ent_coef=0.05,
-                       checkpoint_every=20_000)
+                       bonus_metric="return", bonus_window=20, checkpoint_every=20_000)
     experiments = [Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), PAPER)]
     experiments += [Experiment(f"opcost_lam{lam:g}", "OpCostPPO", dataclasses.replace(base, lam=lam), PAPER)
                     for lam in args.lams]

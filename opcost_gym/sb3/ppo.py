@@ -130,7 +130,8 @@ class OpCostPPO(RecurrentPPO):
     The actor's advantage comes from ``info["reward_ext"]`` and its value head ``ext_value_net``; the
     gate's from the env's reward (``reward_ext + lam * reward_ops``) and ``value_net``. Each head is
     clipped on its own log-probability ratio. ``ent_coef`` weighs the actor's entropy and
-    ``gate_ent_coef`` the gate's. ``prediction_coef`` weighs the optional latent-prediction loss
+    ``gate_ent_coef`` the gate's (at 0.05 by default: with less, the gate settles on observing
+    before a bonus can move it). ``prediction_coef`` weighs the optional latent-prediction loss
     (replace rule only; off by default, as the paper trains the predictor through return only).
     ``OpCostMetrics`` is always among the callbacks. Other arguments are ``RecurrentPPO``'s.
 
@@ -141,7 +142,7 @@ class OpCostPPO(RecurrentPPO):
         >>> model = model.learn(32)
     """
 
-    def __init__(self, policy, env, *args, gate_ent_coef: float = 0.01, prediction_coef: float = 0.0, **kwargs):
+    def __init__(self, policy, env, *args, gate_ent_coef: float = 0.05, prediction_coef: float = 0.0, **kwargs):
         for name, value in (("gate_ent_coef", gate_ent_coef), ("prediction_coef", prediction_coef)):
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite float >= 0, actual value: {value!r}")
