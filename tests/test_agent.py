@@ -321,3 +321,25 @@ def test_import_opcost_gym_does_not_import_torch():
 
 
 _ = opcost_gym
+
+
+class MeanEncoder(th.nn.Module):
+    """A user's encoder: the mean of the observation, tiled."""
+
+    def __init__(self, observation_space, keys, latent_dim, scale: float = 1.0):
+        super().__init__()
+        self.latent_dim, self.scale = latent_dim, scale
+        self.calls = 0
+
+    def forward(self, obs):
+        self.calls += 1
+        return (obs["obs"].float().mean(dim=1, keepdim=True) * self.scale).tanh().expand(-1, self.latent_dim)
+
+
+def test_encoder_overridden_through_policy_kwargs(tmp_path):
+    policy_kwargs = dict(hidden_size=8, encoder_class=MeanEncoder, encoder_kwargs=dict(scale=0.1))
+    model = OpCostPPO(OpCostPolicy, tick_vec_env(), policy_kwargs=policy_kwargs, **SMALL)
+    model.learn(32)
+    assert isinstance(model.policy.encoder, MeanEncoder) and model.policy.encoder.calls > 0
+    model.save(tmp_path / "model.zip")
+    assert OpCostPPO.load(tmp_path / "model.zip").policy.encoder.scale == 0.1

@@ -161,6 +161,10 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         hidden_size: Size of ``h`` (and of ``phi``'s latent).
         net_arch: Hidden layers of each head.
         update_rule: ``"replace"`` or ``"fused"``.
+        encoder_class: Builds ``phi`` as ``encoder_class(observation_space, keys, hidden_size,
+            **encoder_kwargs)``; its ``forward`` takes a dict of the perception keys and returns
+            ``(rows, hidden_size)``. Default: ``PerceptionEncoder``.
+        encoder_kwargs: Its extra keyword arguments.
         optimizer_class: Torch optimizer.
         optimizer_kwargs: Its keyword arguments.
         use_sde: Must be ``False``; present because ``RecurrentPPO`` passes it.
@@ -174,6 +178,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         hidden_size: int = 128,
         net_arch: list[int] | None = None,
         update_rule: str = "replace",
+        encoder_class: type[nn.Module] = PerceptionEncoder,
+        encoder_kwargs: dict[str, Any] | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         use_sde: bool = False,
@@ -204,7 +210,9 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.lstm_hidden_state_shape = (1, 1, hidden_size)
 
         self.perception_keys = [key for key in observation_space.spaces if key not in RESERVED_KEYS]
-        self.encoder = PerceptionEncoder(observation_space, self.perception_keys, hidden_size)
+        self.encoder_class = encoder_class
+        self.encoder_kwargs = encoder_kwargs or {}
+        self.encoder = encoder_class(observation_space, self.perception_keys, hidden_size, **self.encoder_kwargs)
         n_pathways = int(action_space.nvec[0])
         self.action_dim = spaces.flatdim(observation_space["prev_action"])
         fused_input = hidden_size if update_rule == "fused" else 0
@@ -230,6 +238,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             hidden_size=self.hidden_size,
             net_arch=self.net_arch,
             update_rule=self.update_rule,
+            encoder_class=self.encoder_class,
+            encoder_kwargs=self.encoder_kwargs,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
         )
