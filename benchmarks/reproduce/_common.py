@@ -41,25 +41,28 @@ class Experiment:
 
 
 def run_experiments(env_slug: str, experiments: list[Experiment], episodes: int) -> list[dict]:
-    """Trains the experiments not trained yet (two at a time), evaluates all on ``episodes`` episodes
-    with fixed seeds, writes their figures and rows, and rebuilds ``RESULTS.md``."""
+    """Trains the experiments not trained yet (two at a time), evaluates those not evaluated yet on
+    ``episodes`` episodes with fixed seeds, writes their figures, merges their rows into the env's
+    ``rows.json`` (earlier experiments stay), and rebuilds ``RESULTS.md``. Returns all the env's rows."""
     folder = RESULTS / env_slug
     pending = {folder / e.name: e.config for e in experiments if not (folder / e.name / MODEL_FILE).is_file()}
     if pending:
         run_jobs(pending, episodes=episodes, eval_seed=EVAL_SEED, workers=2)
-    rows = []
+    rows_file = folder / "rows.json"
+    rows = {row["run"]: row for row in json.loads(rows_file.read_text())} if rows_file.is_file() else {}
     for experiment in experiments:
         run = folder / experiment.name
         if run not in pending and not (run / EVAL_FILE).is_file():
             evaluate(run, episodes=episodes, seed=EVAL_SEED)
         plot_runs([run], run / "figures")
-        rows.append(result_row(run, experiment))
-    (folder / "rows.json").write_text(json.dumps(rows, indent=2))
-    learning_curves = [folder / e.name for e in experiments if e.method.startswith("OpCostPPO")]
+        row = result_row(run, experiment)
+        rows[row["run"]] = row
+    rows_file.write_text(json.dumps(list(rows.values()), indent=2))
+    learning_curves = [folder / Path(row["run"]).name for row in rows.values() if row["method"] == "OpCostPPO"]
     plot_runs(learning_curves, folder / "figures")
-    frontier(rows, folder / "figures" / "frontier.png")
+    frontier(list(rows.values()), folder / "figures" / "frontier.png")
     write_results_md()
-    return rows
+    return list(rows.values())
 
 
 def result_row(run: Path, experiment: Experiment) -> dict:

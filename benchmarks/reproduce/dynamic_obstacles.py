@@ -58,7 +58,8 @@ def main() -> None:
                    asynchronous=True), "not in the paper (its future work)"),
     ]
     rows = run_experiments(SLUG, experiments, args.episodes)
-    learned = max(rows[1:3], key=lambda row: row["prediction_rate"]["mean"])
+    learned = max((row for row in rows if row["method"] == "OpCostPPO" and row["lam"] > 0),
+                  key=lambda row: row["prediction_rate"]["mean"])
     rate = round(learned["prediction_rate"]["mean"], 2)
     experiments.append(Experiment(f"random_gate_p{rate:g}", f"random gate (p = {rate:g})",
                                   dataclasses.replace(base, lam=0.0, bonus_after=None, random_gate=rate),
