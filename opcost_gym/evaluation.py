@@ -55,13 +55,21 @@ def _interval(values: list[float]) -> dict[str, float]:
     return {"mean": mean, "low": mean - half, "high": mean + half}
 
 
+def _wilson(successes: list[float]) -> dict[str, float]:
+    n, rate = len(successes), float(np.mean(successes))
+    centre = (rate + 1.96**2 / (2 * n)) / (1 + 1.96**2 / n)
+    half = 1.96 * math.sqrt(rate * (1 - rate) / n + 1.96**2 / (4 * n * n)) / (1 + 1.96**2 / n)
+    return {"mean": rate, "low": centre - half, "high": centre + half}
+
+
 def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
-    """Means over episodes with normal 95% intervals of success, extrinsic return, prediction rate,
-    energy, ticks, steps and each pathway's count."""
+    """Means over episodes with 95% intervals (Wilson's for the success rate, normal for the rest) of
+    success, extrinsic return, prediction rate, energy, ticks, steps and each pathway's count."""
     summary: dict[str, Any] = {"episodes": len(episodes)}
     for key in ("success", "return_ext", "prediction_rate", "energy", "ticks", "steps"):
         if all(episode.get(key) is not None for episode in episodes):
-            summary[key] = _interval([float(episode[key]) for episode in episodes])
+            values = [float(episode[key]) for episode in episodes]
+            summary[key] = _wilson(values) if key == "success" else _interval(values)
     summary["op_counts"] = {name: _interval([e["op_counts"][name] for e in episodes]) for name in episodes[0]["op_counts"]}
     return summary
 

@@ -71,7 +71,7 @@ def test_eval_json_matches_the_traces(trained_run):
     assert report["steps"]["mean"] == pytest.approx(lengths.mean())
     half = 1.96 * returns.std(ddof=1) / np.sqrt(3)
     assert report["return_ext"]["high"] == pytest.approx(returns.mean() + half)
-    assert 0 <= report["success"]["mean"] <= 1
+    assert 0 <= report["success"]["low"] <= report["success"]["mean"] <= report["success"]["high"] <= 1
 
 
 def test_plot_writes_the_figures(trained_run, tmp_path):
@@ -198,3 +198,13 @@ def test_demo_trains_evaluates_and_plots(tmp_path):
     assert "figure:" in result.output and (out / "sweep.md").is_file()
     again = invoke("demo", "--steps", 32, "--episodes", 2, "--out", out)  # replaces the earlier demo
     assert again.exit_code == 0, again.output
+
+
+def test_wilson_interval_for_the_success_rate():
+    from opcost_gym.evaluation import summarize
+
+    episodes = [{"success": s, "return_ext": 1.0, "prediction_rate": 0.5, "energy": 3.0, "ticks": 2, "steps": 2,
+                 "op_counts": {"observe": 1, "predict": 1}} for s in [1.0] * 9 + [0.0]]
+    success = summarize(episodes)["success"]
+    assert success["mean"] == 0.9
+    assert success["low"] == pytest.approx(0.5958, abs=1e-4) and success["high"] == pytest.approx(0.9821, abs=1e-4)

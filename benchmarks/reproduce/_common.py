@@ -84,10 +84,14 @@ def result_row(run: Path, experiment: Experiment) -> dict:
         "bonus_switched_at": summary["bonus_switched_at"],
         "seeds": 1,
         "train_minutes": summary["train_seconds"] / 60,
-        "command": "python " + " ".join(shlex.quote(a) for a in [sys.argv[0]] + sys.argv[1:]),
+        "command": "python " + " ".join(shlex.quote(a) for a in [_script()] + sys.argv[1:]),
         "paper": experiment.paper,
         "run": str(run.relative_to(RESULTS.parent)),
     }
+
+
+def _script() -> str:
+    return str(Path(sys.argv[0]).resolve().relative_to(RESULTS.parents[1]))
 
 
 def frontier(rows: list[dict], path: Path) -> None:
