@@ -159,6 +159,8 @@ def mean_frames(run: Path, path: Path) -> Path:
 def plot_runs(runs: list[Path], out: Path) -> tuple[list[Path], list[str]]:
     """Writes every figure the runs have data for into ``out``. Returns the figures' paths and a
     note for each run whose traces are missing (it has not been evaluated)."""
+    for run in runs:
+        load_config(run)  # a missing or corrupted run folder fails before anything is written
     out.mkdir(parents=True, exist_ok=True)
     written = [learning_curves(runs, out / "learning_curves.png")]
     notes = []

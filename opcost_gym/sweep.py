@@ -32,9 +32,14 @@ def run_name(config: TrainConfig) -> str:
 
 
 def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> str:
+    import tempfile
+
     import torch
 
     torch.set_num_threads(1)
+    # ViZDoom writes _vizdoom/ into the working directory, and two processes creating it at once
+    # crash one of them: each job works in a folder of its own.
+    os.chdir(tempfile.mkdtemp(prefix="opcost-job-"))
     train(TrainConfig(**config), Path(out), progress_bar=False)
     evaluate(Path(out), episodes=episodes, seed=eval_seed)
     return out
@@ -116,7 +121,7 @@ def run_jobs(
     for run in jobs:
         if run.exists() and any(run.iterdir()):
             raise RunError(f"{run} is not empty; choose a new folder")
-    arguments = [(dataclasses.asdict(config), str(run), episodes, eval_seed) for run, config in jobs.items()]
+    arguments = [(dataclasses.asdict(config), str(run.resolve()), episodes, eval_seed) for run, config in jobs.items()]
     if ray is not None:
         ray.init(ignore_reinit_error=True)
         remote_job = ray.remote(num_cpus=1)(_job)

@@ -139,6 +139,7 @@ def test_bad_input_exits_2_with_a_message(args, message):
     result = invoke(*args)
     assert result.exit_code == 2
     assert message in result.output and "Traceback" not in result.output
+    assert not Path("no").exists()  # nothing was written for a missing run
 
 
 def test_ray_backend_without_ray(tmp_path):

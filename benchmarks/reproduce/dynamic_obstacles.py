@@ -2,7 +2,7 @@
 
 Trains (one seed each) the two-stream agent with lam = 0 and two lam > 0 switched on once the rolling
 success rate reaches 0.8; single-stream RecurrentPPO at the same lam; the asynchronous setting
-(observing takes k = 2 ticks) with lam = 0; and a random gate at the learned gate's prediction rate.
+(observing takes k = 2 ticks) with lam = 0; and a random gate at each learned gate's prediction rate.
 Evaluates each on 100 episodes with fixed seeds and writes rows, figures and the obstacle-distance
 analysis under benchmarks/results/dynamic_obstacles/.
 
@@ -57,13 +57,12 @@ def main() -> None:
         Experiment("async_k2_lam0", "OpCostPPO, asynchronous k=2", dataclasses.replace(base, lam=0.0, bonus_after=None,
                    asynchronous=True), "not in the paper (its future work)"),
     ]
-    rows = run_experiments(SLUG, experiments, args.episodes)
-    learned = max((row for row in rows if row["method"] == "OpCostPPO" and row["lam"] > 0),
-                  key=lambda row: row["prediction_rate"]["mean"])
-    rate = round(learned["prediction_rate"]["mean"], 2)
-    experiments.append(Experiment(f"random_gate_p{rate:g}", f"random gate (p = {rate:g})",
-                                  dataclasses.replace(base, lam=0.0, bonus_after=None, random_gate=rate),
-                                  "not in the paper"))
+    rows = {row["run"]: row for row in run_experiments(SLUG, experiments, args.episodes)}
+    for lam in args.lams:  # the observational-dropout baseline at each learned gate's prediction rate
+        rate = round(rows[f"results/{SLUG}/opcost_lam{lam:g}"]["prediction_rate"]["mean"], 2)
+        experiments.append(Experiment(f"random_gate_p{rate:g}", f"random gate (p = {rate:g})",
+                                      dataclasses.replace(base, lam=0.0, bonus_after=None, random_gate=rate),
+                                      "not in the paper"))
     run_experiments(SLUG, experiments, args.episodes)
     analysis = {experiment.name: obstacle_analysis(RESULTS / SLUG / experiment.name) for experiment in experiments}
     (RESULTS / SLUG / "obstacle_analysis.json").write_text(json.dumps(analysis, indent=2))

@@ -4,7 +4,7 @@ Trains (one seed each) the two-stream agent with lam = 0 and with two lam > 0 sw
 mean return over 20 episodes reaches ``--bonus-after``, evaluates each on ``--episodes`` episodes with
 fixed seeds, counts kills, and compares the mean observed frame with the mean predicted frame.
 
-    python benchmarks/reproduce/vizdoom.py --steps 100000
+    python benchmarks/reproduce/defend_center.py --steps 100000
 """
 
 from __future__ import annotations
