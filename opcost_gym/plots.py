@@ -17,6 +17,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -61,7 +62,7 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
     for run in runs:
         config = load_config(run)
         rows = _progress_rows(run)
-        label = f"λ={config.lam:g} seed {config.seed} ({config.algo})"
+        label = f"{run.name}: λ={config.lam:g}, seed {config.seed}, {config.algo}"
         for ax, (key, _) in zip(axes, panels):
             points = [(row["time/total_timesteps"], row[key]) for row in rows if key in row]
             if points:
@@ -70,6 +71,7 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
     for ax, (_, title) in zip(axes, panels):
         ax.set_title(title)
         ax.set_xlabel("env steps")
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
         ax.grid(alpha=0.3)
     axes[2].set_ylim(0, 1)
     axes[0].legend(fontsize=8)

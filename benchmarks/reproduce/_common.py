@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from opcost_gym.evaluation import EVAL_FILE, evaluate  # noqa: E402
-from opcost_gym.plots import plot_runs  # noqa: E402
+from opcost_gym.plots import learning_curves, plot_runs  # noqa: E402
 from opcost_gym.sweep import run_jobs  # noqa: E402
 from opcost_gym.training import MODEL_FILE, RUN_FILE, TrainConfig  # noqa: E402
 
@@ -58,8 +58,9 @@ def run_experiments(env_slug: str, experiments: list[Experiment], episodes: int)
         row = result_row(run, experiment)
         rows[row["run"]] = row
     rows_file.write_text(json.dumps(list(rows.values()), indent=2))
-    learning_curves = [folder / Path(row["run"]).name for row in rows.values() if row["method"] == "OpCostPPO"]
-    plot_runs(learning_curves, folder / "figures")
+    (folder / "figures").mkdir(exist_ok=True)
+    two_stream = [folder / Path(row["run"]).name for row in rows.values() if row["method"] == "OpCostPPO"]
+    learning_curves(two_stream, folder / "figures" / "learning_curves.png")
     frontier(list(rows.values()), folder / "figures" / "frontier.png")
     write_results_md()
     return list(rows.values())
