@@ -18,7 +18,7 @@ ENV_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--steps", type=int, default=150_000)
-parser.add_argument("--lam", type=float, default=0.01)
+parser.add_argument("--lam", type=float, default=0.015)
 args = parser.parse_args()
 
 env = make_vec_env(ENV_ID, n_envs=16, seed=0)

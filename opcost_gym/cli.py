@@ -194,7 +194,7 @@ def demo(
     demo_files = {run.name for run in runs} | {"figures", "sweep.csv", "sweep.md", "demo.json"}
     if out.is_dir() and {path.name for path in out.iterdir()} <= demo_files:
         shutil.rmtree(out)  # an earlier demo, finished or not
-    typer.echo(f"demo: {DEMO_ENV}, lam {DEMO_LAMS}, {steps} steps each, bonus on at success 0.8; about 7 minutes")
+    typer.echo(f"demo: {DEMO_ENV}, lam {DEMO_LAMS}, {steps} steps each, bonus on at success 0.8; about 4 minutes on 2 cores")
     start = time.perf_counter()
     rows = _guard(lambda: run_sweep(base, list(DEMO_LAMS), 1, out, episodes=episodes))
     written, _ = plot_runs(runs, out / "figures")
