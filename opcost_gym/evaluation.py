@@ -59,7 +59,7 @@ def _wilson(successes: list[float]) -> dict[str, float]:
     n, rate = len(successes), float(np.mean(successes))
     centre = (rate + 1.96**2 / (2 * n)) / (1 + 1.96**2 / n)
     half = 1.96 * math.sqrt(rate * (1 - rate) / n + 1.96**2 / (4 * n * n)) / (1 + 1.96**2 / n)
-    return {"mean": rate, "low": centre - half, "high": centre + half}
+    return {"mean": rate, "low": max(0.0, centre - half), "high": min(1.0, centre + half)}
 
 
 def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:

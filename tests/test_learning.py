@@ -30,5 +30,6 @@ def test_bonus_after_success_teaches_prediction_where_it_suffices():
     model.learn(40_000, callback=schedule)
     assert schedule.switched_at is not None
     success, prediction_rate = evaluate(model, env_id)
+    print(f"bonus on at step {schedule.switched_at}: success {success:.2f}, prediction rate {prediction_rate:.2f}")
     assert success >= 0.95
     assert prediction_rate >= 0.5

@@ -102,7 +102,8 @@ def frontier(rows: list[dict], path: Path) -> None:
     for row in rows:
         value = row[metric]
         ax.errorbar(row["prediction_rate"]["mean"], value["mean"],
-                    yerr=[[value["mean"] - value["low"]], [value["high"] - value["mean"]]], fmt="o", capsize=3)
+                    yerr=[[max(0.0, value["mean"] - value["low"])], [max(0.0, value["high"] - value["mean"])]],
+                    fmt="o", capsize=3)
         ax.annotate(f"{row['method']} λ={row['lam']:g}", (row["prediction_rate"]["mean"], value["mean"]),
                     fontsize=7, xytext=(4, 4), textcoords="offset points")
     ax.set_xlabel("prediction rate")
@@ -126,17 +127,17 @@ def write_results_md() -> None:
     marker = "<!-- table -->"
     head = RESULTS_MD.read_text().split(marker)[0] if RESULTS_MD.is_file() else "# Results\n\n"
     lines = [
-        "| env | method | λ | success | extrinsic return | prediction rate | energy saved | steps | seeds | train min | paper |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| env | method | λ | success | extrinsic return | prediction rate | energy saved | steps | seeds | train min | command | paper |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    commands = []
+    commands: dict[str, int] = {}
     for rows_file in sorted(RESULTS.glob("*/rows.json")):
         for row in json.loads(rows_file.read_text()):
+            number = commands.setdefault(row["command"], len(commands) + 1)
             lines.append(
                 f"| {row['env'].removeprefix('OpCost-')} | {row['method']} | {row['lam']:g} | {_cell(row['success'])} | "
                 f"{_cell(row['return_ext'])} | {_cell(row['prediction_rate'])} | {row['energy_saved']:.2f} | "
-                f"{row['steps']} | {row['seeds']} | {row['train_minutes']:.1f} | {row['paper']} |"
+                f"{row['steps']} | {row['seeds']} | {row['train_minutes']:.1f} | [{number}] | {row['paper']} |"
             )
-            commands.append(row["command"])
-    runs = "\n".join(f"- `{command}`" for command in dict.fromkeys(commands))
-    RESULTS_MD.write_text(f"{head}{marker}\n" + "\n".join(lines) + f"\n\nCommands that produced the rows:\n\n{runs}\n")
+    runs = "\n".join(f"{number}. `{command}`" for command, number in commands.items())
+    RESULTS_MD.write_text(f"{head}{marker}\n" + "\n".join(lines) + f"\n\nCommands (run from the repository root):\n\n{runs}\n")
