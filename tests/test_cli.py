@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from opcost_gym.cli import app
+from opcost_gym.cli import DEMO_LAMS, app
 from opcost_gym.sb3 import OpCostPPO
 
 ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
@@ -193,8 +193,8 @@ def test_demo_trains_evaluates_and_plots(tmp_path):
     out = tmp_path / "demo"
     result = invoke("demo", "--steps", 32, "--episodes", 2, "--out", out)
     assert result.exit_code == 0, result.output
-    for name in ("lam0_seed0", "lam0.05_seed0"):
-        assert (out / name / "eval.json").is_file()
+    for lam in DEMO_LAMS:
+        assert (out / f"lam{lam:g}_seed0" / "eval.json").is_file()
     assert png_size(out / "figures" / "learning_curves.png") == (1500, 400)
     assert "figure:" in result.output and (out / "sweep.md").is_file()
     again = invoke("demo", "--steps", 32, "--episodes", 2, "--out", out)  # replaces the earlier demo
