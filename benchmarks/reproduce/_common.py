@@ -8,6 +8,7 @@ redo that step), so a script can be re-run to add experiments and re-tabulate.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shlex
 import sys
@@ -38,6 +39,19 @@ class Experiment:
     method: str
     config: TrainConfig
     paper: str
+
+
+def lam_experiments(base: TrainConfig, lams: list[float], paper: str) -> list[Experiment]:
+    """The two-stream agent at ``lam = 0`` (no bonus ever) and at each ``lam`` (bonus as ``base`` says)."""
+    return [Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), paper)] + [
+        Experiment(f"opcost_lam{lam:g}", "OpCostPPO", dataclasses.replace(base, lam=lam), paper) for lam in lams
+    ]
+
+
+def write_analysis(env_slug: str, experiments: list[Experiment], analyse, filename: str) -> None:
+    """``analyse(run)`` of every experiment's run folder, into ``results/<env>/<filename>``."""
+    analysis = {e.name: analyse(RESULTS / env_slug / e.name) for e in experiments}
+    (RESULTS / env_slug / filename).write_text(json.dumps(analysis, indent=2))
 
 
 def run_experiments(env_slug: str, experiments: list[Experiment], episodes: int) -> list[dict]:

@@ -4,18 +4,16 @@ Trains (one seed each) the two-stream agent with lam = 0 and with two lam > 0 sw
 mean return over 20 episodes reaches ``--bonus-after``, evaluates each on ``--episodes`` episodes with
 fixed seeds, counts kills, and compares the mean observed frame with the mean predicted frame.
 
-    python benchmarks/reproduce/defend_center.py --steps 100000
+    python benchmarks/reproduce/defend_center.py --steps 60000 --bonus-after 1.0
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 
 import numpy as np
 
-from _common import RESULTS, Experiment, run_experiments
+from _common import lam_experiments, run_experiments, write_analysis
 from opcost_gym.evaluation import FRAMES_FILE, read_traces
 from opcost_gym.training import TrainConfig
 
@@ -48,12 +46,9 @@ def main() -> None:
 
     base = TrainConfig(ENV_ID, steps=args.steps, n_envs=8, n_steps=128, batch_size=256, bonus_after=args.bonus_after,
                        bonus_metric="return", bonus_window=20, checkpoint_every=20_000)
-    experiments = [Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), PAPER)]
-    experiments += [Experiment(f"opcost_lam{lam:g}", "OpCostPPO", dataclasses.replace(base, lam=lam), PAPER)
-                    for lam in args.lams]
+    experiments = lam_experiments(base, args.lams, PAPER)
     run_experiments(SLUG, experiments, args.episodes)
-    analysis = {experiment.name: frame_analysis(RESULTS / SLUG / experiment.name) for experiment in experiments}
-    (RESULTS / SLUG / "frame_analysis.json").write_text(json.dumps(analysis, indent=2))
+    write_analysis(SLUG, experiments, frame_analysis, "frame_analysis.json")
 
 
 if __name__ == "__main__":

@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 
 import numpy as np
 
-from _common import RESULTS, Experiment, run_experiments
+from _common import Experiment, lam_experiments, run_experiments, write_analysis
 from opcost_gym.evaluation import read_traces
 from opcost_gym.training import TrainConfig
 
@@ -47,11 +46,8 @@ def main() -> None:
 
     base = TrainConfig(ENV_ID, steps=args.steps, n_envs=16, bonus_after=0.8, cost_form=args.cost_form,
                        checkpoint_every=20_000)
-    low, high = args.lams
-    experiments = [
-        Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), PAPER),
-        Experiment(f"opcost_lam{low:g}", "OpCostPPO", dataclasses.replace(base, lam=low), PAPER),
-        Experiment(f"opcost_lam{high:g}", "OpCostPPO", dataclasses.replace(base, lam=high), PAPER),
+    high = args.lams[1]
+    experiments = lam_experiments(base, args.lams, PAPER) + [
         Experiment(f"recurrentppo_lam{high:g}", "RecurrentPPO (single stream)",
                    dataclasses.replace(base, lam=high, algo="recurrent-ppo"), "not in the paper"),
         Experiment("async_k2_lam0", "OpCostPPO, asynchronous k=2", dataclasses.replace(base, lam=0.0, bonus_after=None,
@@ -64,8 +60,7 @@ def main() -> None:
                                       dataclasses.replace(base, lam=0.0, bonus_after=None, random_gate=rate),
                                       "not in the paper"))
     run_experiments(SLUG, experiments, args.episodes)
-    analysis = {experiment.name: obstacle_analysis(RESULTS / SLUG / experiment.name) for experiment in experiments}
-    (RESULTS / SLUG / "obstacle_analysis.json").write_text(json.dumps(analysis, indent=2))
+    write_analysis(SLUG, experiments, obstacle_analysis, "obstacle_analysis.json")
 
 
 if __name__ == "__main__":

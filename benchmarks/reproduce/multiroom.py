@@ -10,12 +10,10 @@ observe rate at and next to doors (door distance <= 1) against inside rooms.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 
 import numpy as np
 
-from _common import RESULTS, Experiment, run_experiments
+from _common import lam_experiments, run_experiments, write_analysis
 from opcost_gym.evaluation import read_traces
 from opcost_gym.training import TrainConfig
 
@@ -45,12 +43,9 @@ def main() -> None:
     env_id = f"OpCost-MiniGrid-MultiRoom-{args.layout}-v0"
     slug = f"multiroom_{args.layout.lower().replace('-', '')}"
     base = TrainConfig(env_id, steps=args.steps, n_envs=16, bonus_after=0.8, checkpoint_every=20_000)
-    experiments = [Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), PAPER)]
-    experiments += [Experiment(f"opcost_lam{lam:g}", "OpCostPPO", dataclasses.replace(base, lam=lam), PAPER)
-                    for lam in args.lams]
+    experiments = lam_experiments(base, args.lams, PAPER)
     run_experiments(slug, experiments, args.episodes)
-    analysis = {experiment.name: door_analysis(RESULTS / slug / experiment.name) for experiment in experiments}
-    (RESULTS / slug / "door_analysis.json").write_text(json.dumps(analysis, indent=2))
+    write_analysis(slug, experiments, door_analysis, "door_analysis.json")
 
 
 if __name__ == "__main__":
