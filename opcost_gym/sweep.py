@@ -96,8 +96,8 @@ def sweep(
     if not lams or seeds < 1:
         raise ValueError(f"a sweep needs at least one lam and seeds >= 1, actual values: {lams}, {seeds}")
     out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise RunError(f"{out} is not empty; choose a new folder for the sweep")
+    if out.is_file() or (out.exists() and any(out.iterdir())):
+        raise RunError(f"{out} is not an empty folder; choose a new one for the sweep")
     configs = [dataclasses.replace(base, lam=lam, seed=base.seed + s) for lam in lams for s in range(seeds)]
     runs = run_jobs({out / run_name(c): c for c in configs}, episodes, eval_seed, backend, workers, progress)
     rows = aggregate(runs)
@@ -119,8 +119,8 @@ def run_jobs(
         raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
     ray = _import_ray() if backend == "ray" else None
     for run in jobs:
-        if run.exists() and any(run.iterdir()):
-            raise RunError(f"{run} is not empty; choose a new folder")
+        if run.is_file() or (run.exists() and any(run.iterdir())):
+            raise RunError(f"{run} is not an empty folder; choose a new one")
     arguments = [(dataclasses.asdict(config), str(run.resolve()), episodes, eval_seed) for run, config in jobs.items()]
     if ray is not None:
         ray.init(ignore_reinit_error=True)

@@ -243,8 +243,8 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
         except ValueError as error:
             raise RunError(f"{state_path} is corrupted: {error}") from error
     else:
-        if out.exists() and any(out.iterdir()):
-            raise RunError(f"{out} is not empty; choose a new folder, or resume it with --resume")
+        if out.is_file() or (out.exists() and any(out.iterdir())):
+            raise RunError(f"{out} is not an empty folder; choose a new one, or resume a run with --resume")
         out.mkdir(parents=True, exist_ok=True)
         record = {"config": config.to_json(), "versions": package_versions()}
         _write_atomic(out / CONFIG_FILE, json.dumps(record, indent=2))

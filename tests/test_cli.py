@@ -157,7 +157,11 @@ def test_ray_backend_without_ray(tmp_path):
 def test_used_and_corrupted_folders(trained_run, tmp_path):
     before = sorted(p.name for p in trained_run.iterdir())
     result = invoke("train", ENV, "--out", trained_run)
-    assert result.exit_code == 2 and "is not empty" in result.output
+    assert result.exit_code == 2 and "is not an empty folder" in result.output
+    a_file = tmp_path / "a_file"
+    a_file.write_text("keep me")
+    result = invoke("train", ENV, "--out", a_file)
+    assert result.exit_code == 2 and a_file.read_text() == "keep me"
     assert sorted(p.name for p in trained_run.iterdir()) == before
 
     broken = tmp_path / "broken"
