@@ -28,6 +28,7 @@ test-slow: install
 bench: install
 	$(BIN)/python benchmarks/wrapper_overhead.py
 	$(BIN)/python benchmarks/train_throughput.py
+	$(BIN)/python benchmarks/encoder_savings.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache
