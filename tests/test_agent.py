@@ -33,8 +33,8 @@ def tick_vec_env(n_envs: int = 2, **wrapper_kwargs) -> DummyVecEnv:
 def test_learn_smoke(env_id, algo):
     env = make_vec_env(env_id, n_envs=2, seed=0)
     model = algo(OpCostPolicy, env, policy_kwargs=dict(hidden_size=32), **SMALL)
-    model.learn(96)
-    assert model.num_timesteps == 96
+    model.learn(256)
+    assert model.num_timesteps == 256
 
 
 def make_policy(**kwargs) -> OpCostPolicy:

@@ -84,15 +84,16 @@ def test_plot_writes_the_figures(trained_run, tmp_path):
     assert not (tmp_path / "run_mean_frames.png").exists()
 
 
-def test_mean_frames_from_pixel_traces(tmp_path):
-    from opcost_gym.plots import mean_frames
-
+def test_mean_frames_from_vizdoom_traces(tmp_path):
     run = tmp_path / "doom"
-    run.mkdir()
-    frames = np.zeros((4, 60, 80, 3), np.uint8)
-    frames[:2] = 200
-    np.savez(run / "frames.npz", frames=frames, observed=np.array([1, 1, 0, 0]), trace_row=np.arange(4))
-    assert png_size(mean_frames(run, tmp_path / "frames.png")) == (800, 350)
+    result = invoke("train", "OpCost-Vizdoom-DefendCenter-v0", "--steps", 32, *TINY, "--out", run)
+    assert result.exit_code == 0, result.output
+    assert invoke("eval", run, "--episodes", 1).exit_code == 0
+    frames = np.load(run / "frames.npz")
+    assert frames["frames"].shape[1:] == (60, 80, 3) and len(frames["frames"]) == len(frames["observed"]) > 0
+    result = invoke("plot", run, "--out", tmp_path / "figures")
+    assert result.exit_code == 0, result.output
+    assert png_size(tmp_path / "figures" / "doom_mean_frames.png") == (800, 350)
 
 
 def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
