@@ -109,22 +109,27 @@ def _script() -> str:
     return str(Path(sys.argv[0]).resolve().relative_to(RESULTS.parents[1]))
 
 
+MARKERS = {"OpCostPPO": "o", "RecurrentPPO": "s", "random gate": "^"}
+
+
 def frontier(rows: list[dict], path: Path) -> None:
-    """Success (or return) against prediction rate, a point per experiment."""
+    """Success (or return) against prediction rate, a point per experiment, named in the legend."""
     metric = "success" if all(row["success"] for row in rows) else "return_ext"
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    for row in rows:
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    colours = plt.cm.tab20(np.linspace(0, 1, max(len(rows), 2)))
+    for row, colour in zip(rows, colours):
         value = row[metric]
+        marker = next((m for prefix, m in MARKERS.items() if row["method"].startswith(prefix)), "D")
+        marker = "D" if "asynchronous" in row["method"] else marker
         ax.errorbar(row["prediction_rate"]["mean"], value["mean"],
                     yerr=[[max(0.0, value["mean"] - value["low"])], [max(0.0, value["high"] - value["mean"])]],
-                    fmt="o", capsize=3)
-        ax.annotate(f"{row['method']} λ={row['lam']:g}", (row["prediction_rate"]["mean"], value["mean"]),
-                    fontsize=7, xytext=(4, 4), textcoords="offset points")
+                    fmt=marker, color=colour, capsize=3, label=f"{row['method']}, λ={row['lam']:g}")
     ax.set_xlabel("prediction rate")
     ax.set_ylabel("success rate" if metric == "success" else "extrinsic return")
     ax.set_xlim(-0.05, 1.05)
     ax.grid(alpha=0.3)
     ax.set_title(rows[0]["env"], fontsize=9)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
