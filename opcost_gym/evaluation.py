@@ -4,6 +4,7 @@
   pixel envs, ``frames.npz``.
 * ``episode_steps``: plays one episode of a model, step by step.
 * ``summarize``: per-episode rows to the ``eval.json`` summary (means with 95% intervals).
+* ``prediction_rate_by``: the prediction rate of trace rows grouped by a fact.
 * ``env_facts``: what a trace records about the env at a step (position, obstacle distance, door).
 """
 
@@ -13,14 +14,15 @@ import csv
 import json
 import math
 from pathlib import Path
-from typing import Any, Iterator
+from collections import defaultdict
+from typing import Any, Callable, Iterator
 
 import gymnasium as gym
 import numpy as np
 
 from opcost_gym.training import RunError, load_config, load_model, make_env
 
-__all__ = ["evaluate", "episode_steps", "summarize", "env_facts", "read_traces", "EVAL_FILE", "TRACES_FILE", "FRAMES_FILE"]
+__all__ = ["evaluate", "episode_steps", "summarize", "env_facts", "read_traces", "prediction_rate_by", "EVAL_FILE", "TRACES_FILE", "FRAMES_FILE"]
 
 EVAL_FILE = "eval.json"
 TRACES_FILE = "traces.csv"
@@ -147,6 +149,16 @@ def _write_traces(path: Path, rows: list[dict[str, Any]]) -> None:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
+
+
+def prediction_rate_by(rows: list[dict[str, Any]], group: Callable[[dict[str, Any]], Any]) -> dict[Any, dict]:
+    """Trace rows grouped by ``group(row)``, in sorted order: each group's step count and the
+    fraction of its steps that did not observe."""
+    groups: dict[Any, list[int]] = defaultdict(list)
+    for row in rows:
+        groups[group(row)].append(row["observed"])
+    return {key: {"steps": len(observed), "prediction_rate": 1.0 - float(np.mean(observed))}
+            for key, observed in sorted(groups.items())}
 
 
 def read_traces(run: Path) -> list[dict[str, Any]]:

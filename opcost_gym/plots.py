@@ -23,7 +23,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from opcost_gym.evaluation import EVAL_FILE, FRAMES_FILE, read_traces  # noqa: E402
+from opcost_gym.evaluation import EVAL_FILE, FRAMES_FILE, prediction_rate_by, read_traces  # noqa: E402
 from opcost_gym.training import RunError, load_config, make_env  # noqa: E402
 
 __all__ = ["learning_curves", "obstacle_distance", "episode_paths", "mean_frames", "plot_runs", "DPI"]
@@ -93,11 +93,10 @@ def obstacle_distance(run: Path, path: Path) -> Path:
              label=["observe", "predict"])
     top.set_ylabel("steps")
     top.legend()
-    values = np.unique(distance)
-    rates = [float((~observed[distance == d]).mean()) for d in values]
-    bottom.bar(values, rates, color=PREDICT_COLOUR)
-    for d, rate in zip(values, rates):
-        bottom.text(d, rate + 0.02, str(int((distance == d).sum())), ha="center", fontsize=8)
+    by_distance = prediction_rate_by(rows, lambda row: row["obstacle_distance"])
+    bottom.bar(list(by_distance), [g["prediction_rate"] for g in by_distance.values()], color=PREDICT_COLOUR)
+    for d, g in by_distance.items():
+        bottom.text(d, g["prediction_rate"] + 0.02, str(g["steps"]), ha="center", fontsize=8)
     bottom.set_ylim(0, 1.1)
     bottom.set_ylabel("prediction rate")
     bottom.set_title("prediction rate by distance (above each bar: steps at that distance)", fontsize=9)

@@ -17,7 +17,7 @@ import dataclasses
 import numpy as np
 
 from _common import Experiment, lam_experiments, run_experiments, write_analysis
-from opcost_gym.evaluation import read_traces
+from opcost_gym.evaluation import prediction_rate_by, read_traces
 from opcost_gym.training import TrainConfig
 
 ENV_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
@@ -30,8 +30,7 @@ def obstacle_analysis(run) -> dict:
     rows = read_traces(run)
     distance = np.array([row["obstacle_distance"] for row in rows])
     predicted = 1 - np.array([row["observed"] for row in rows])
-    per_distance = {int(d): {"steps": int((distance == d).sum()), "prediction_rate": float(predicted[distance == d].mean())}
-                    for d in np.unique(distance)}
+    per_distance = prediction_rate_by(rows, lambda row: int(row["obstacle_distance"]))
     correlation = float(np.corrcoef(distance, predicted)[0, 1]) if predicted.std() > 0 else None
     return {"per_distance": per_distance, "pearson_distance_vs_predict": correlation}
 

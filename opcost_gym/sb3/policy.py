@@ -222,8 +222,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.value_net = _mlp(hidden_size, self.net_arch, 1, 1.0)
         self.ext_value_net = _mlp(hidden_size, self.net_arch, 1, 1.0)
         self.action_dist = MultiCategoricalDistribution(list(action_space.nvec))
-        self.encoder_calls = 0
-        self.rows_seen = 0
+        self.reset_counters()
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     @property
