@@ -49,9 +49,12 @@ def lam_experiments(base: TrainConfig, lams: list[float], paper: str) -> list[Ex
 
 
 def write_analysis(env_slug: str, experiments: list[Experiment], analyse, filename: str) -> None:
-    """``analyse(run)`` of every experiment's run folder, into ``results/<env>/<filename>``."""
-    analysis = {e.name: analyse(RESULTS / env_slug / e.name) for e in experiments}
-    (RESULTS / env_slug / filename).write_text(json.dumps(analysis, indent=2))
+    """``analyse(run)`` of every experiment's run folder, merged into ``results/<env>/<filename>``
+    (earlier experiments stay, as in ``rows.json``)."""
+    path = RESULTS / env_slug / filename
+    analysis = json.loads(path.read_text()) if path.is_file() else {}
+    analysis.update({e.name: analyse(RESULTS / env_slug / e.name) for e in experiments})
+    path.write_text(json.dumps(analysis, indent=2))
 
 
 def run_experiments(env_slug: str, experiments: list[Experiment], episodes: int) -> list[dict]:
