@@ -6,8 +6,12 @@
 
 A run folder holds ``config.json``, ``model.zip`` and ``run.json`` (steps, training seconds and when
 the bonus came on; both written when training finishes), ``checkpoints/`` (the latest
-model and its ``state.json``), ``monitor/`` (SB3 ``Monitor`` CSVs), ``progress.csv`` (and a
-``progress_from_<step>.csv`` for each resume) and ``tb/`` (TensorBoard).
+model and its ``state.json``), ``monitor/`` (SB3 ``Monitor`` CSVs; ``monitor/stage<i>/`` for each
+curriculum stage), ``progress.csv`` (and a ``progress_from_<step>.csv`` for each resume) and ``tb/``
+(TensorBoard).
+
+A curriculum (``TrainConfig.curriculum``) trains on easier envs first: each stage's ``env_kwargs``
+until the agent solves it, then the next, ending on the run's own env, where the bonus schedule runs.
 """
 
 from __future__ import annotations
@@ -80,12 +84,19 @@ class TrainConfig:
     """Entropy weight of the actor (and of the whole policy for ``recurrent-ppo``)."""
     gate_ent_coef: float = 0.05
     """Entropy weight of the gate; at 0.01 the gate settles on observing before the bonus comes on."""
+    prediction_coef: float = 0.0
+    """Weight of ``OpCostPPO``'s latent-prediction loss (the predictor learns ``phi`` of the next
+    observation); 0 trains the predictor through the return only, as the paper does."""
     hidden_size: int = 128
     update_rule: str = "replace"
     checkpoint_every: int = 10_000
     """Env steps between checkpoints; a killed run loses at most this many."""
     random_gate: float | None = None
     """Baseline: ignore the gate and predict with this probability (observational dropout)."""
+    curriculum: list[dict[str, Any]] = field(default_factory=list)
+    """Stages before the run's env: ``env_kwargs`` overrides (e.g. ``{"n_rooms": 2}``), each trained
+    until the mean ``bonus_metric`` of ``bonus_window`` episodes reaches ``curriculum_after``."""
+    curriculum_after: float = 0.8
 
     def __post_init__(self):
         if self.env_id not in gym.registry:
@@ -100,7 +111,7 @@ class TrainConfig:
                      "bonus_window"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"{name} must be an integer >= 1, actual value: {getattr(self, name)!r}")
-        for name in ("lam", "learning_rate", "gamma", "ent_coef", "gate_ent_coef"):
+        for name in ("lam", "learning_rate", "gamma", "ent_coef", "gate_ent_coef", "prediction_coef"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, actual value: {value!r}")
@@ -110,8 +121,21 @@ class TrainConfig:
             raise ValueError(f"bonus_after must be a success rate in [0, 1], actual value: {self.bonus_after!r}")
         if self.random_gate is not None and not 0 <= self.random_gate <= 1:
             raise ValueError(f"random_gate must be a probability in [0, 1], actual value: {self.random_gate!r}")
+        if self.prediction_coef and (self.algo != "opcost-ppo" or self.update_rule != "replace"):
+            raise ValueError("prediction_coef needs algo='opcost-ppo' and update_rule='replace'")
+        if not isinstance(self.curriculum, list) or not all(isinstance(stage, dict) for stage in self.curriculum):
+            raise ValueError(f"curriculum must be a list of env_kwargs dicts, actual value: {self.curriculum!r}")
+        if not isinstance(self.curriculum_after, (int, float)) or not math.isfinite(self.curriculum_after):
+            raise ValueError(f"curriculum_after must be a finite number, actual value: {self.curriculum_after!r}")
+        if self.bonus_metric == "success" and not 0 <= self.curriculum_after <= 1:
+            raise ValueError(f"curriculum_after must be a success rate in [0, 1], actual value: {self.curriculum_after!r}")
         if self.bonus_ramp < 0:
             raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
+
+    def stages(self) -> list["TrainConfig"]:
+        """The config of each curriculum stage, then this config without its curriculum."""
+        final = dataclasses.replace(self, curriculum=[])
+        return [dataclasses.replace(final, env_kwargs={**self.env_kwargs, **stage}) for stage in self.curriculum] + [final]
 
     def wrapper_kwargs(self) -> dict[str, Any]:
         return {"k": self.k, "asynchronous": self.asynchronous, "cost_form": self.cost_form}
@@ -187,11 +211,12 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _checkpoint_callback(run: Path, every: int, schedule, previous_seconds: float):
+def _checkpoint_callback(run: Path, every: int, schedule, state: dict[str, Any]):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Checkpoint(BaseCallback):
-        """Saves the model and the bonus schedule's state every ``every`` env steps, atomically."""
+        """Saves the model and ``state`` (with the bonus schedule's and the clock's) every ``every``
+        env steps, atomically."""
 
         def __init__(self):
             super().__init__()
@@ -210,15 +235,13 @@ def _checkpoint_callback(run: Path, every: int, schedule, previous_seconds: floa
             folder.mkdir(exist_ok=True)
             self.model.save(folder / "model.tmp.zip")
             os.replace(folder / "model.tmp.zip", folder / MODEL_FILE)
-            state = {
-                "num_timesteps": self.num_timesteps,
-                "bonus_switched_at": schedule.switched_at,
-                "train_seconds": time.perf_counter() - started + previous_seconds,
-            }
+            state.update(num_timesteps=self.model.num_timesteps, bonus_switched_at=schedule.switched_at,
+                         train_seconds=time.perf_counter() - started + previous_seconds)
             _write_atomic(folder / "state.json", json.dumps(state))
-            self.last = self.num_timesteps
+            self.last = self.model.num_timesteps
 
     started = time.perf_counter()
+    previous_seconds = state.get("train_seconds", 0.0)
     return Checkpoint()
 
 
@@ -228,7 +251,7 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 
-    from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy
+    from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy, StopWhenSolved
 
     out = Path(out)
     if resume:
@@ -249,48 +272,69 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
         record = {"config": config.to_json(), "versions": package_versions()}
         _write_atomic(out / CONFIG_FILE, json.dumps(record, indent=2))
         state = {"num_timesteps": 0, "bonus_switched_at": None}
-
-    env = make_vec_env(
-        lambda: make_env(config),
-        n_envs=config.n_envs,
-        seed=config.seed + state["num_timesteps"],
-        monitor_dir=str(out / "monitor"),
-        monitor_kwargs={"override_existing": not resume},
-    )
-    algo = _algo_class(config.algo)
-    if resume:
-        model = load_model(out)
-        model.set_env(env)
-    else:
-        kwargs = dict(
-            n_steps=config.n_steps,
-            batch_size=config.batch_size,
-            n_epochs=config.n_epochs,
-            learning_rate=config.learning_rate,
-            gamma=config.gamma,
-            ent_coef=config.ent_coef,
-            seed=config.seed,
-            device="cpu",
-            policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule),
-        )
-        if config.algo == "opcost-ppo":
-            kwargs["gate_ent_coef"] = config.gate_ent_coef
-        model = algo(OpCostPolicy, env, **kwargs)
-    csv_name = f"progress_from_{state['num_timesteps']}.csv" if resume else "progress.csv"
-    model.set_logger(Logger(str(out), [CSVOutputFormat(str(out / csv_name)), TensorBoardOutputFormat(str(out / "tb"))]))
+    state.setdefault("stage", 0)
+    state.setdefault("stages_passed_at", [])
 
     schedule = BonusSchedule(config.lam, after_success=config.bonus_after, window=config.bonus_window,
                              ramp_steps=config.bonus_ramp, metric=config.bonus_metric)
     schedule.switched_at = state["bonus_switched_at"]
-    checkpoint = _checkpoint_callback(out, config.checkpoint_every, schedule, state.get("train_seconds", 0.0))
-    callbacks = [schedule, checkpoint] + ([OpCostMetrics()] if config.algo == "recurrent-ppo" else [])
-    remaining = config.steps - state["num_timesteps"]
+    checkpoint = _checkpoint_callback(out, config.checkpoint_every, schedule, state)
+    metrics = [OpCostMetrics()] if config.algo == "recurrent-ppo" else []
+    stages = config.stages()
+    model = load_model(out) if resume else None
+    previous_seconds = state.get("train_seconds", 0.0)
     start = time.perf_counter()
-    if remaining > 0:
-        model.learn(remaining, callback=callbacks, reset_num_timesteps=not resume, progress_bar=progress_bar)
+    first = True
+    while True:
+        final = state["stage"] == len(stages) - 1
+        env = make_vec_env(
+            lambda stage=stages[state["stage"]]: make_env(stage),
+            n_envs=config.n_envs,
+            seed=config.seed + (model.num_timesteps if model else 0),
+            monitor_dir=str(out / "monitor" if final else out / "monitor" / f"stage{state['stage']}"),
+            monitor_kwargs={"override_existing": not (resume and first)},
+        )
+        if model is None:
+            model = _algo_class(config.algo)(OpCostPolicy, env, **_algo_kwargs(config))
+        else:
+            model.set_env(env)
+        if first:
+            csv_name = f"progress_from_{state['num_timesteps']}.csv" if resume else "progress.csv"
+            model.set_logger(Logger(str(out), [CSVOutputFormat(str(out / csv_name)),
+                                               TensorBoardOutputFormat(str(out / "tb"))]))
+        stop = None if final else StopWhenSolved(config.curriculum_after, config.bonus_window, config.bonus_metric)
+        remaining = config.steps - model.num_timesteps
+        if remaining > 0:
+            model.learn(remaining, callback=[schedule if final else stop, checkpoint] + metrics,
+                        reset_num_timesteps=first and not resume, progress_bar=progress_bar)
+        env.close()
+        if final or not stop.solved:
+            break
+        state["stage"] += 1
+        state["stages_passed_at"].append(model.num_timesteps)
+        checkpoint.save()
+        first = False
     model.save(out / MODEL_FILE)
-    seconds = time.perf_counter() - start + state.get("train_seconds", 0.0)
+    seconds = time.perf_counter() - start + previous_seconds
     summary = {"num_timesteps": model.num_timesteps, "train_seconds": seconds, "bonus_switched_at": schedule.switched_at}
+    if config.curriculum:
+        summary.update(stages_passed_at=state["stages_passed_at"], final_stage_reached=final)
     _write_atomic(out / RUN_FILE, json.dumps(summary, indent=2))
-    env.close()
     return model
+
+
+def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
+    kwargs = dict(
+        n_steps=config.n_steps,
+        batch_size=config.batch_size,
+        n_epochs=config.n_epochs,
+        learning_rate=config.learning_rate,
+        gamma=config.gamma,
+        ent_coef=config.ent_coef,
+        seed=config.seed,
+        device="cpu",
+        policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule),
+    )
+    if config.algo == "opcost-ppo":
+        kwargs.update(gate_ent_coef=config.gate_ent_coef, prediction_coef=config.prediction_coef)
+    return kwargs

@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import opcost_gym
 from opcost_gym import OpCostWrapper
-from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy, OpCostPPO
+from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer, gae
 from tests.envs import TickEnv
 
@@ -285,6 +285,17 @@ def test_bonus_schedule_waits_for_success_then_ramps():
     assert env.env_method("get_wrapper_attr", "lam") == [pytest.approx(0.5)]
     schedule.feed([False] * 10)
     assert env.env_method("get_wrapper_attr", "lam") == [1.0]
+
+
+def test_stop_when_solved_ends_learning_on_a_full_solved_window():
+    stop = StopWhenSolved(threshold=0.5, window=3)
+    steps = []
+    for success, done in [(True, True), (False, False), (True, True), (False, True), (True, True)]:
+        stop.locals = {"infos": [{"is_success": success}], "dones": [done]}
+        steps.append(stop._on_step())
+    assert steps == [True, True, True, False, False] and stop.solved
+    with pytest.raises(ValueError, match="metric must be one of"):
+        StopWhenSolved(0.5, metric="kills")
 
 
 @pytest.mark.parametrize(

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from opcost_gym.cli import DEMO_LAMS, app
 from opcost_gym.sb3 import OpCostPPO
+from opcost_gym.training import TrainConfig, make_env
 
 ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 TINY = ["--n-envs", "2", "--hp", "n_steps=16", "--hp", "hidden_size=16", "--hp", "batch_size=32"]
@@ -121,9 +122,61 @@ def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
     assert result.exit_code == 2 and "finished training" in result.output
 
 
+CURRICULUM = ["--hp", 'curriculum=[{"size": 5}]', "--hp", "bonus_window=1"]
+
+
+def test_curriculum_stage_then_final_env_survives_a_kill(tmp_path, monkeypatch):
+    run = tmp_path / "curriculum"
+    calls = {"n": 0}
+    original = OpCostPPO.train
+
+    def killed_after_two_updates(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        original(self)
+
+    # a success rate of 0 over one episode passes the 5x5 stage as soon as an episode ends
+    monkeypatch.setattr(OpCostPPO, "train", killed_after_two_updates)
+    result = invoke("train", ENV, "--steps", 160, "--checkpoint-every", 32, *TINY, *CURRICULUM,
+                    "--hp", "curriculum_after=0", "--out", run)
+    assert result.exit_code != 0
+    state = json.loads((run / "checkpoints/state.json").read_text())
+    assert state["stage"] == 1 and len(state["stages_passed_at"]) == 1 and 0 < state["stages_passed_at"][0] < 64
+    monkeypatch.setattr(OpCostPPO, "train", original)
+
+    result = invoke("train", "--resume", run)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((run / "run.json").read_text())
+    assert summary["stages_passed_at"] == state["stages_passed_at"] and summary["final_stage_reached"]
+    assert 160 <= OpCostPPO.load(run / "model.zip").num_timesteps < 160 + 32  # whole rollouts after the stage's end
+    assert (run / "monitor/stage0/0.monitor.csv").is_file() and (run / "monitor/0.monitor.csv").is_file()
+
+
+def test_curriculum_never_solved_stays_in_its_stage(tmp_path):
+    run = tmp_path / "stuck"
+    result = invoke("train", ENV, "--steps", 64, *TINY, *CURRICULUM, "--hp", "curriculum_after=1", "--out", run)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((run / "run.json").read_text())
+    assert summary["stages_passed_at"] == [] and summary["final_stage_reached"] is False
+    assert not (run / "monitor/0.monitor.csv").exists()
+
+
+def test_curriculum_stages_override_the_env_kwargs():
+    config = TrainConfig(ENV, env_kwargs={"size": 8, "n_obstacles": 2}, curriculum=[{"size": 5}, {"size": 6}])
+    stages = config.stages()
+    assert [stage.env_kwargs for stage in stages] == [{"size": 5, "n_obstacles": 2}, {"size": 6, "n_obstacles": 2},
+                                                      {"size": 8, "n_obstacles": 2}]
+    assert all(stage.curriculum == [] for stage in stages)
+    assert make_env(stages[0]).unwrapped.width == 5
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
+        (("train", ENV, "--hp", "curriculum={}"), "curriculum must be a list of env_kwargs dicts"),
+        (("train", ENV, "--algo", "recurrent-ppo", "--hp", "prediction_coef=1"), "prediction_coef needs algo='opcost-ppo'"),
+        (("train", ENV, "--hp", "curriculum_after=2"), "curriculum_after must be a success rate in [0, 1]"),
         (("train", "Nope-v0"), "unknown env id 'Nope-v0'"),
         (("train", ENV, "--steps", 0), "steps must be an integer >= 1"),
         (("train", ENV, "--lam", -1), "lam must be a finite number >= 0"),

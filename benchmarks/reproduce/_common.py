@@ -41,10 +41,22 @@ class Experiment:
     paper: str
 
 
-def lam_experiments(base: TrainConfig, lams: list[float], paper: str) -> list[Experiment]:
-    """The two-stream agent at ``lam = 0`` (no bonus ever) and at each ``lam`` (bonus as ``base`` says)."""
-    return [Experiment("opcost_lam0", "OpCostPPO", dataclasses.replace(base, lam=0.0, bonus_after=None), paper)] + [
-        Experiment(f"opcost_lam{lam:g}", "OpCostPPO", dataclasses.replace(base, lam=lam), paper) for lam in lams
+LAM_SERIES = ("opcost", "curriculum")
+"""Name prefixes of the ``lam`` series; each gets a learning-curves figure."""
+
+
+def lam_experiments(base: TrainConfig, lams: list[float], paper: str, method: str = "OpCostPPO",
+                    series: str = "opcost", seeds: int = 1) -> list[Experiment]:
+    """The two-stream agent at ``lam = 0`` (no bonus ever) and at each ``lam`` (bonus as ``base`` says),
+    for seeds ``0 .. seeds - 1``, named ``<series>_lam<lam>`` (seed 0) or ``<series>_lam<lam>_seed<s>``."""
+    if series not in LAM_SERIES:
+        raise ValueError(f"series must be one of {LAM_SERIES}, actual value: {series!r}")
+    configs = {0.0: dataclasses.replace(base, lam=0.0, bonus_after=None)}
+    configs.update({lam: dataclasses.replace(base, lam=lam) for lam in lams})
+    return [
+        Experiment(f"{series}_lam{lam:g}" + (f"_seed{seed}" if seed else ""), method,
+                   dataclasses.replace(config, seed=seed), paper)
+        for lam, config in configs.items() for seed in range(seeds)
     ]
 
 
@@ -76,8 +88,12 @@ def run_experiments(env_slug: str, experiments: list[Experiment], episodes: int)
         rows[row["run"]] = row
     rows_file.write_text(json.dumps(list(rows.values()), indent=2))
     (folder / "figures").mkdir(exist_ok=True)
-    two_stream = [folder / Path(row["run"]).name for row in rows.values() if row["method"] == "OpCostPPO"]
-    learning_curves(two_stream, folder / "figures" / "learning_curves.png")
+    for series in LAM_SERIES:
+        runs = sorted(folder / Path(row["run"]).name for row in rows.values()
+                      if Path(row["run"]).name.startswith(f"{series}_lam"))
+        if runs:
+            name = "learning_curves.png" if series == "opcost" else f"learning_curves_{series}.png"
+            learning_curves(runs, folder / "figures" / name)
     frontier(list(rows.values()), folder / "figures" / "frontier.png")
     write_results_md()
     return list(rows.values())
@@ -100,7 +116,8 @@ def result_row(run: Path, experiment: Experiment) -> dict:
         "episodes": report["episodes"],
         "steps": summary["num_timesteps"],
         "bonus_switched_at": summary["bonus_switched_at"],
-        "seeds": 1,
+        "stages_passed_at": summary.get("stages_passed_at"),
+        "seed": config.seed,
         "train_minutes": summary["train_seconds"] / 60,
         "command": "python " + " ".join(shlex.quote(a) for a in [_script()] + sys.argv[1:]),
         "paper": experiment.paper,
@@ -149,7 +166,7 @@ def write_results_md() -> None:
     marker = "<!-- table -->"
     head = RESULTS_MD.read_text().split(marker)[0] if RESULTS_MD.is_file() else "# Results\n\n"
     lines = [
-        "| env | method | λ | success | extrinsic return | prediction rate | energy saved | steps | seeds | train min | command | paper |",
+        "| env | method | λ | success | extrinsic return | prediction rate | energy saved | steps | seed | train min | command | paper |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     commands: dict[str, int] = {}
@@ -159,7 +176,7 @@ def write_results_md() -> None:
             lines.append(
                 f"| {row['env'].removeprefix('OpCost-')} | {row['method']} | {row['lam']:g} | {_cell(row['success'])} | "
                 f"{_cell(row['return_ext'])} | {_cell(row['prediction_rate'])} | {row['energy_saved']:.2f} | "
-                f"{row['steps']} | {row['seeds']} | {row['train_minutes']:.1f} | [{number}] | {row['paper']} |"
+                f"{row['steps']} | {row.get('seed', 0)} | {row['train_minutes']:.1f} | [{number}] | {row['paper']} |"
             )
     runs = "\n".join(f"{number}. `{command}`" for command, number in commands.items())
     RESULTS_MD.write_text(f"{head}{marker}\n" + "\n".join(lines) + f"\n\nCommands (run from the repository root):\n\n{runs}\n")

@@ -4,13 +4,21 @@ Trains (one seed each) the two-stream agent with lam = 0 and with two lam > 0 sw
 rolling success rate reaches 0.8, evaluates each on 100 episodes with fixed seeds, and reports the
 observe rate at and next to doors (door distance <= 1) against inside rooms.
 
+Plain PPO does not solve MultiRoom, so with ``--curriculum`` the agent first learns 2 rooms, then
+3, and so on up to the layout's count, moving on once the rolling success rate over 100 episodes
+reaches 0.8 (``TrainConfig.curriculum``); room size, the step limit per room (20) and ``--steps``
+(over all stages) stay as they are. The bonus switches on only in the last stage.
+
     python benchmarks/reproduce/multiroom.py --layout N4-S5 --steps 150000
+    python benchmarks/reproduce/multiroom.py --layout N4-S5 --curriculum --steps 400000
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
+import gymnasium as gym
 import numpy as np
 
 from _common import lam_experiments, run_experiments, write_analysis
@@ -38,12 +46,19 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=150_000)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--lams", type=float, nargs=2, default=[0.005, 0.01])
+    parser.add_argument("--curriculum", action="store_true", help="learn 2, 3, ... rooms first")
     args = parser.parse_args()
 
     env_id = f"OpCost-MiniGrid-MultiRoom-{args.layout}-v0"
     slug = f"multiroom_{args.layout.lower().replace('-', '')}"
     base = TrainConfig(env_id, steps=args.steps, n_envs=16, bonus_after=0.8, checkpoint_every=20_000)
-    experiments = lam_experiments(base, args.lams, PAPER)
+    if args.curriculum:
+        rooms = gym.spec(env_id).kwargs["n_rooms"]
+        base = dataclasses.replace(base, curriculum=[{"n_rooms": n} for n in range(2, rooms)])
+        method = f"OpCostPPO, room curriculum {'→'.join(str(n) for n in range(2, rooms + 1))}"
+        experiments = lam_experiments(base, args.lams, PAPER, method=method, series="curriculum")
+    else:
+        experiments = lam_experiments(base, args.lams, PAPER)
     run_experiments(slug, experiments, args.episodes)
     write_analysis(slug, experiments, door_analysis, "door_analysis.json")
 

@@ -2,6 +2,7 @@
 
 * ``OpCostMetrics``: logs prediction rate, ``lam``, energy per episode and encoder calls per step.
 * ``BonusSchedule``: keeps ``lam = 0`` until the agent solves the task, then switches it on.
+* ``StopWhenSolved``: ends ``learn()`` once the agent solves the task (a curriculum stage's end).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from collections import deque
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-__all__ = ["OpCostMetrics", "BonusSchedule", "BONUS_METRICS"]
+__all__ = ["OpCostMetrics", "BonusSchedule", "StopWhenSolved", "BONUS_METRICS"]
 
 BONUS_METRICS = ("success", "return")
 
@@ -72,6 +73,23 @@ class OpCostMetrics(BaseCallback):
             self.logger.record("opcost/encoder_calls_per_step", policy.encoder_calls / policy.rows_seen)
 
 
+def _record_outcomes(outcomes: deque[float], rollout_locals: dict, metric: str) -> None:
+    """Appends the success (``info["is_success"]``) or return (the ``Monitor``'s ``info["episode"]``)
+    of each episode that ended this step."""
+    for info, done in zip(rollout_locals["infos"], rollout_locals["dones"]):
+        if not done:
+            continue
+        if metric == "success" and "is_success" in info:
+            outcomes.append(float(info["is_success"]))
+        elif metric == "return" and "episode" in info:
+            outcomes.append(float(info["episode"]["r"]))
+
+
+def _solved(outcomes: deque[float], threshold: float) -> bool:
+    """Whether a full window of outcomes averages at least ``threshold``."""
+    return len(outcomes) == outcomes.maxlen and float(np.mean(outcomes)) >= threshold
+
+
 class BonusSchedule(BaseCallback):
     """Keeps ``lam = 0`` until the agent can solve the task, then switches it on, as in the paper.
 
@@ -129,18 +147,8 @@ class BonusSchedule(BaseCallback):
             self._applied = value
 
     def _on_step(self) -> bool:
-        for info, done in zip(self.locals["infos"], self.locals["dones"]):
-            if not done:
-                continue
-            if self.metric == "success" and "is_success" in info:
-                self.outcomes.append(float(info["is_success"]))
-            elif self.metric == "return" and "episode" in info:
-                self.outcomes.append(float(info["episode"]["r"]))
-        if (
-            self.switched_at is None
-            and len(self.outcomes) == self.outcomes.maxlen
-            and np.mean(self.outcomes) >= self.after_success
-        ):
+        _record_outcomes(self.outcomes, self.locals, self.metric)
+        if self.switched_at is None and _solved(self.outcomes, self.after_success):
             self.switched_at = self.num_timesteps
             if self.verbose:
                 print(f"BonusSchedule: lam switched on at step {self.num_timesteps}")
@@ -149,3 +157,24 @@ class BonusSchedule(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         self.logger.record("opcost/bonus_active", float(self.switched_at is not None))
+
+
+class StopWhenSolved(BaseCallback):
+    """Ends ``learn()`` once the mean of the last ``window`` episodes' ``metric`` (as in
+    ``BonusSchedule``) reaches ``threshold``; ``solved`` says whether it did."""
+
+    def __init__(self, threshold: float, window: int = 100, metric: str = "success", verbose: int = 0):
+        super().__init__(verbose)
+        if metric not in BONUS_METRICS:
+            raise ValueError(f"metric must be one of {BONUS_METRICS}, actual value: {metric!r}")
+        if window < 1:
+            raise ValueError(f"window must be >= 1, actual value: {window}")
+        self.threshold = float(threshold)
+        self.metric = metric
+        self.outcomes: deque[float] = deque(maxlen=window)
+        self.solved = False
+
+    def _on_step(self) -> bool:
+        _record_outcomes(self.outcomes, self.locals, self.metric)
+        self.solved = _solved(self.outcomes, self.threshold)
+        return not self.solved
