@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from opcost_gym.evaluation import EVAL_FILE, FRAMES_FILE, prediction_rate_by, read_traces  # noqa: E402
-from opcost_gym.training import RunError, load_config, make_env  # noqa: E402
+from opcost_gym.training import CHECKPOINT_DIR, RUN_FILE, RunError, load_config, make_env  # noqa: E402
 
 __all__ = ["learning_curves", "obstacle_distance", "episode_paths", "mean_frames", "plot_runs", "DPI"]
 
@@ -49,8 +49,18 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def _stages_passed(run: Path) -> list[int]:
+    """The steps at which a curriculum run passed its stages (from ``run.json``, or the checkpoint's
+    state while it trains)."""
+    for path in (run / RUN_FILE, run / CHECKPOINT_DIR / "state.json"):
+        if path.is_file():
+            return json.loads(path.read_text()).get("stages_passed_at", [])
+    return []
+
+
 def learning_curves(runs: list[Path], path: Path) -> Path:
-    """Return, success rate and prediction rate over training steps, one line per run."""
+    """Return, success rate and prediction rate over training steps, one line per run; dotted lines
+    mark where a curriculum run moved to its next stage."""
     panels = [
         ("opcost/episode_return_ext", "extrinsic return"),
         ("rollout/success_rate", "success rate"),
@@ -68,6 +78,8 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
             if points:
                 x, y = zip(*points)
                 ax.plot(x, y, color=colours[config.lam], label=label)
+            for step in _stages_passed(run):
+                ax.axvline(step, color=colours[config.lam], linestyle=":", linewidth=1)
     for ax, (_, title) in zip(axes, panels):
         ax.set_title(title)
         ax.set_xlabel("env steps")

@@ -12,6 +12,7 @@ curriculum stage), ``progress.csv`` (and a ``progress_from_<step>.csv`` for each
 
 A curriculum (``TrainConfig.curriculum``) trains on easier envs first: each stage's ``env_kwargs``
 until the agent solves it, then the next, ending on the run's own env, where the bonus schedule runs.
+Its ``run.json`` adds ``stages_passed_at`` (the step each stage ended) and ``final_stage_reached``.
 """
 
 from __future__ import annotations
@@ -97,6 +98,7 @@ class TrainConfig:
     """Stages before the run's env: ``env_kwargs`` overrides (e.g. ``{"n_rooms": 2}``), each trained
     until the mean ``bonus_metric`` of ``bonus_window`` episodes reaches ``curriculum_after``."""
     curriculum_after: float = 0.8
+    """The mean ``bonus_metric`` over ``bonus_window`` episodes that ends a curriculum stage."""
 
     def __post_init__(self):
         if self.env_id not in gym.registry:

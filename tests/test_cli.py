@@ -97,22 +97,27 @@ def test_mean_frames_from_vizdoom_traces(tmp_path):
     assert png_size(tmp_path / "figures" / "doom_mean_frames.png") == (800, 350)
 
 
-def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
-    run = tmp_path / "killed"
+def kill_at_update(monkeypatch, update: int) -> None:
+    """Makes training die (as on Ctrl-C) when ``OpCostPPO.train`` is called for the ``update``-th time."""
     calls = {"n": 0}
     original = OpCostPPO.train
 
-    def killed_after_two_updates(self):
+    def train(self):
         calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt  # the run dies after its checkpoint at step 64
+        if calls["n"] == update:
+            raise KeyboardInterrupt
         original(self)
 
-    monkeypatch.setattr(OpCostPPO, "train", killed_after_two_updates)
-    result = invoke("train", ENV, "--steps", 128, "--checkpoint-every", 32, *TINY, "--out", run)
+    monkeypatch.setattr(OpCostPPO, "train", train)
+
+
+def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
+    run = tmp_path / "killed"
+    with monkeypatch.context() as patch:
+        kill_at_update(patch, 2)  # the run dies after its checkpoint at step 64
+        result = invoke("train", ENV, "--steps", 128, "--checkpoint-every", 32, *TINY, "--out", run)
     assert result.exit_code != 0 and not (run / "model.zip").exists()
     assert json.loads((run / "checkpoints/state.json").read_text())["num_timesteps"] == 64
-    monkeypatch.setattr(OpCostPPO, "train", original)
 
     result = invoke("train", "--resume", run)
     assert result.exit_code == 0, result.output
@@ -127,23 +132,14 @@ CURRICULUM = ["--hp", 'curriculum=[{"size": 5}]', "--hp", "bonus_window=1"]
 
 def test_curriculum_stage_then_final_env_survives_a_kill(tmp_path, monkeypatch):
     run = tmp_path / "curriculum"
-    calls = {"n": 0}
-    original = OpCostPPO.train
-
-    def killed_after_two_updates(self):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        original(self)
-
     # a success rate of 0 over one episode passes the 5x5 stage as soon as an episode ends
-    monkeypatch.setattr(OpCostPPO, "train", killed_after_two_updates)
-    result = invoke("train", ENV, "--steps", 160, "--checkpoint-every", 32, *TINY, *CURRICULUM,
-                    "--hp", "curriculum_after=0", "--out", run)
+    with monkeypatch.context() as patch:
+        kill_at_update(patch, 3)
+        result = invoke("train", ENV, "--steps", 160, "--checkpoint-every", 32, *TINY, *CURRICULUM,
+                        "--hp", "curriculum_after=0", "--out", run)
     assert result.exit_code != 0
     state = json.loads((run / "checkpoints/state.json").read_text())
     assert state["stage"] == 1 and len(state["stages_passed_at"]) == 1 and 0 < state["stages_passed_at"][0] < 64
-    monkeypatch.setattr(OpCostPPO, "train", original)
 
     result = invoke("train", "--resume", run)
     assert result.exit_code == 0, result.output
@@ -151,6 +147,9 @@ def test_curriculum_stage_then_final_env_survives_a_kill(tmp_path, monkeypatch):
     assert summary["stages_passed_at"] == state["stages_passed_at"] and summary["final_stage_reached"]
     assert 160 <= OpCostPPO.load(run / "model.zip").num_timesteps < 160 + 32  # whole rollouts after the stage's end
     assert (run / "monitor/stage0/0.monitor.csv").is_file() and (run / "monitor/0.monitor.csv").is_file()
+    result = invoke("plot", run, "--out", tmp_path / "figures")
+    assert result.exit_code == 0, result.output
+    assert png_size(tmp_path / "figures" / "learning_curves.png") == (1500, 400)
 
 
 def test_curriculum_never_solved_stays_in_its_stage(tmp_path):

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import shlex
 import sys
+from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,22 +42,12 @@ class Experiment:
     paper: str
 
 
-LAM_SERIES = ("opcost", "curriculum")
-"""Name prefixes of the ``lam`` series; each gets a learning-curves figure."""
-
-
 def lam_experiments(base: TrainConfig, lams: list[float], paper: str, method: str = "OpCostPPO",
-                    series: str = "opcost", seeds: int = 1) -> list[Experiment]:
+                    series: str = "opcost") -> list[Experiment]:
     """The two-stream agent at ``lam = 0`` (no bonus ever) and at each ``lam`` (bonus as ``base`` says),
-    for seeds ``0 .. seeds - 1``, named ``<series>_lam<lam>`` (seed 0) or ``<series>_lam<lam>_seed<s>``."""
-    if series not in LAM_SERIES:
-        raise ValueError(f"series must be one of {LAM_SERIES}, actual value: {series!r}")
-    configs = {0.0: dataclasses.replace(base, lam=0.0, bonus_after=None)}
-    configs.update({lam: dataclasses.replace(base, lam=lam) for lam in lams})
-    return [
-        Experiment(f"{series}_lam{lam:g}" + (f"_seed{seed}" if seed else ""), method,
-                   dataclasses.replace(config, seed=seed), paper)
-        for lam, config in configs.items() for seed in range(seeds)
+    named ``<series>_lam<lam>``."""
+    return [Experiment(f"{series}_lam0", method, dataclasses.replace(base, lam=0.0, bonus_after=None), paper)] + [
+        Experiment(f"{series}_lam{lam:g}", method, dataclasses.replace(base, lam=lam), paper) for lam in lams
     ]
 
 
@@ -88,12 +79,14 @@ def run_experiments(env_slug: str, experiments: list[Experiment], episodes: int)
         rows[row["run"]] = row
     rows_file.write_text(json.dumps(list(rows.values()), indent=2))
     (folder / "figures").mkdir(exist_ok=True)
-    for series in LAM_SERIES:
-        runs = sorted(folder / Path(row["run"]).name for row in rows.values()
-                      if Path(row["run"]).name.startswith(f"{series}_lam"))
-        if runs:
-            name = "learning_curves.png" if series == "opcost" else f"learning_curves_{series}.png"
-            learning_curves(runs, folder / "figures" / name)
+    series = defaultdict(list)  # "<series>_lam<lam>..." runs, by series
+    for row in rows.values():
+        name = Path(row["run"]).name
+        if "_lam" in name:
+            series[name.split("_lam")[0]].append(folder / name)
+    for prefix, runs in series.items():
+        name = "learning_curves.png" if prefix == "opcost" else f"learning_curves_{prefix}.png"
+        learning_curves(sorted(runs), folder / "figures" / name)
     frontier(list(rows.values()), folder / "figures" / "frontier.png")
     write_results_md()
     return list(rows.values())

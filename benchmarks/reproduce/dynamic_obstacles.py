@@ -6,13 +6,13 @@ success rate reaches 0.8; single-stream RecurrentPPO at the same lam; the asynch
 Evaluates each on 100 episodes with fixed seeds and writes rows, figures and the obstacle-distance
 analysis under benchmarks/results/dynamic_obstacles/.
 
-With ``--curriculum`` it trains only the two-stream agent, at lam = 0 and the two lam, over
-``--seeds`` seeds, first on the 5x5 grid with 2 obstacles, then 6x6 with 3, then the 8x8 grid with 4,
-moving on once the rolling success rate over 100 episodes reaches 0.8 (``TrainConfig.curriculum``;
-``--steps`` counts all stages). The bonus switches on only on the 8x8 grid.
+With ``--prediction-coef C`` it trains only the two-stream agent, at lam = 0 and the two lam, with
+the latent-prediction loss weighted C (``TrainConfig.prediction_coef``: the predictor learns the
+encoding of the next observation instead of learning through the return only, as in the paper).
 
     python benchmarks/reproduce/dynamic_obstacles.py --steps 150000
-    python benchmarks/reproduce/dynamic_obstacles.py --curriculum --seeds 3 --steps 200000 --lams 0.015 0.02
+    python benchmarks/reproduce/dynamic_obstacles.py --prediction-coef 1 --lams 0.015 0.02
+    python benchmarks/reproduce/dynamic_obstacles.py --prediction-coef 1 --cost-form penalty --lams 0.02 0.03
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ from opcost_gym.training import TrainConfig
 ENV_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 PAPER = "Fig. 3.3: about half the observations replaced by predictions, goal still reached"
 SLUG = "dynamic_obstacles"
-CURRICULUM = [{"size": 5, "n_obstacles": 2}, {"size": 6, "n_obstacles": 3}]
 
 
 def obstacle_analysis(run) -> dict:
@@ -48,16 +47,17 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--lams", type=float, nargs=2, default=[0.01, 0.02])
     parser.add_argument("--cost-form", default="bonus")
-    parser.add_argument("--curriculum", action="store_true", help="learn the 5x5 and 6x6 grids first")
-    parser.add_argument("--seeds", type=int, default=1, help="seeds of the --curriculum runs")
+    parser.add_argument("--prediction-coef", type=float, default=0.0)
     args = parser.parse_args()
 
     base = TrainConfig(ENV_ID, steps=args.steps, n_envs=16, bonus_after=0.8, cost_form=args.cost_form,
                        checkpoint_every=20_000)
-    if args.curriculum:
-        base = dataclasses.replace(base, curriculum=CURRICULUM)
-        experiments = lam_experiments(base, args.lams, PAPER, method="OpCostPPO, grid curriculum 5→6→8",
-                                      series="curriculum", seeds=args.seeds)
+    if args.prediction_coef:
+        base = dataclasses.replace(base, prediction_coef=args.prediction_coef)
+        bonus = args.cost_form == "bonus"
+        method = f"OpCostPPO + prediction loss ({args.prediction_coef:g})" + ("" if bonus else f", {args.cost_form} form")
+        experiments = lam_experiments(base, args.lams, PAPER, method=method,
+                                      series="predloss" if bonus else f"predloss_{args.cost_form}")
         run_experiments(SLUG, experiments, args.episodes)
         write_analysis(SLUG, experiments, obstacle_analysis, "obstacle_analysis.json")
         return

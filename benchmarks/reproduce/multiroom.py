@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from _common import lam_experiments, run_experiments, write_analysis
-from opcost_gym.evaluation import read_traces
+from opcost_gym.evaluation import prediction_rate_by, read_traces
 from opcost_gym.training import TrainConfig
 
 PAPER = "Fig. 3.5/3.6: goal reached; predicts inside rooms, observes at doors"
@@ -37,6 +37,7 @@ def door_analysis(run) -> dict:
         "observe_rate_inside_rooms": float(observed[~near].mean()) if (~near).any() else None,
         "steps_at_or_next_to_doors": int(near.sum()),
         "steps_inside_rooms": int((~near).sum()),
+        "prediction_rate_by_door_distance": prediction_rate_by(rows, lambda row: int(row["door_distance"])),
     }
 
 
