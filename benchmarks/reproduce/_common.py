@@ -45,9 +45,14 @@ class Experiment:
 def lam_experiments(base: TrainConfig, lams: list[float], paper: str, method: str = "OpCostPPO",
                     series: str = "opcost") -> list[Experiment]:
     """The two-stream agent at ``lam = 0`` (no bonus ever) and at each ``lam`` (bonus as ``base`` says),
-    named ``<series>_lam<lam>``."""
-    return [Experiment(f"{series}_lam0", method, dataclasses.replace(base, lam=0.0, bonus_after=None), paper)] + [
-        Experiment(f"{series}_lam{lam:g}", method, dataclasses.replace(base, lam=lam), paper) for lam in lams
+    named ``<series>_lam<lam>``, or ``<series>_<cost_form>_lam<lam>`` for a ``cost_form`` other than
+    the paper's bonus (``lam = 0`` is the same run in every form, and keeps its name)."""
+    form = "" if base.cost_form == "bonus" else f"_{base.cost_form}"
+    lam0 = dataclasses.replace(base, lam=0.0, bonus_after=None, cost_form="bonus")
+    method_with_form = method + ("" if base.cost_form == "bonus" else f", {base.cost_form} form")
+    return [Experiment(f"{series}_lam0", method, lam0, paper)] + [
+        Experiment(f"{series}{form}_lam{lam:g}", method_with_form, dataclasses.replace(base, lam=lam), paper)
+        for lam in lams
     ]
 
 

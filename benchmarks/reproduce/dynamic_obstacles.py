@@ -54,10 +54,8 @@ def main() -> None:
                        checkpoint_every=20_000)
     if args.prediction_coef:
         base = dataclasses.replace(base, prediction_coef=args.prediction_coef)
-        bonus = args.cost_form == "bonus"
-        method = f"OpCostPPO + prediction loss ({args.prediction_coef:g})" + ("" if bonus else f", {args.cost_form} form")
-        experiments = lam_experiments(base, args.lams, PAPER, method=method,
-                                      series="predloss" if bonus else f"predloss_{args.cost_form}")
+        experiments = lam_experiments(base, args.lams, PAPER, method=f"OpCostPPO + prediction loss ({args.prediction_coef:g})",
+                                      series="predloss")
         run_experiments(SLUG, experiments, args.episodes)
         write_analysis(SLUG, experiments, obstacle_analysis, "obstacle_analysis.json")
         return

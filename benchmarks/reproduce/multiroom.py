@@ -9,8 +9,13 @@ Plain PPO does not solve MultiRoom, so with ``--curriculum`` the agent first lea
 reaches 0.8 (``TrainConfig.curriculum``); room size, the step limit per room (20) and ``--steps``
 (over all stages) stay as they are. The bonus switches on only in the last stage.
 
+``--cost-form penalty`` charges ``lam`` for each observation instead of paying it for each
+prediction: the same difference between the pathways, but the operation reward no longer grows with
+the episode's length, so a gate that predicts until the time limit gains nothing by it.
+
     python benchmarks/reproduce/multiroom.py --layout N4-S5 --steps 150000
-    python benchmarks/reproduce/multiroom.py --layout N4-S5 --curriculum --steps 400000
+    python benchmarks/reproduce/multiroom.py --layout N4-S5 --curriculum --steps 450000
+    python benchmarks/reproduce/multiroom.py --layout N4-S5 --curriculum --steps 450000 --cost-form penalty --lams 0.01 0.02
 """
 
 from __future__ import annotations
@@ -46,13 +51,15 @@ def main() -> None:
     parser.add_argument("--layout", choices=["N4-S5", "N6-S6"], default="N4-S5")
     parser.add_argument("--steps", type=int, default=150_000)
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--lams", type=float, nargs=2, default=[0.005, 0.01])
+    parser.add_argument("--lams", type=float, nargs="+", default=[0.005, 0.01])
     parser.add_argument("--curriculum", action="store_true", help="learn 2, 3, ... rooms first")
+    parser.add_argument("--cost-form", default="bonus", help="bonus (the paper's) or penalty")
     args = parser.parse_args()
 
     env_id = f"OpCost-MiniGrid-MultiRoom-{args.layout}-v0"
     slug = f"multiroom_{args.layout.lower().replace('-', '')}"
-    base = TrainConfig(env_id, steps=args.steps, n_envs=16, bonus_after=0.8, checkpoint_every=20_000)
+    base = TrainConfig(env_id, steps=args.steps, n_envs=16, bonus_after=0.8, cost_form=args.cost_form,
+                       checkpoint_every=20_000)
     if args.curriculum:
         rooms = gym.spec(env_id).kwargs["n_rooms"]
         base = dataclasses.replace(base, curriculum=[{"n_rooms": n} for n in range(2, rooms)])
