@@ -9,9 +9,11 @@ Plain PPO does not solve MultiRoom, so with ``--curriculum`` the agent first lea
 reaches 0.8 (``TrainConfig.curriculum``); room size, the step limit per room (20) and ``--steps``
 (over all stages) stay as they are. The bonus switches on only in the last stage.
 
-``--cost-form penalty`` charges ``lam`` for each observation instead of paying it for each
-prediction: the same difference between the pathways, but the operation reward no longer grows with
-the episode's length, so a gate that predicts until the time limit gains nothing by it.
+``--cost-form penalty`` charges every step ``lam`` times its energy over the dearest energy (``lam``
+for observing, ``lam / 2`` for predicting at ``k = 2``) instead of paying ``lam`` for each
+prediction: the operation reward then falls, not grows, with the episode's length, so a gate that
+predicts until the time limit gains nothing by it. The pathways differ by ``lam / 2`` a step, half
+the bonus form's difference at the same ``lam``.
 
     python benchmarks/reproduce/multiroom.py --layout N4-S5 --steps 150000
     python benchmarks/reproduce/multiroom.py --layout N4-S5 --curriculum --steps 450000
