@@ -13,8 +13,8 @@ from __future__ import annotations
 import csv
 import json
 import math
-from pathlib import Path
 from collections import defaultdict
+from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import gymnasium as gym

@@ -238,9 +238,13 @@ def _checkpoint_callback(run: Path, every: int, schedule, state: dict[str, Any])
             self.model.save(folder / "model.tmp.zip")
             os.replace(folder / "model.tmp.zip", folder / MODEL_FILE)
             state.update(num_timesteps=self.model.num_timesteps, bonus_switched_at=schedule.switched_at,
-                         train_seconds=time.perf_counter() - started + previous_seconds)
+                         train_seconds=self.train_seconds())
             _write_atomic(folder / "state.json", json.dumps(state))
             self.last = self.model.num_timesteps
+
+        def train_seconds(self) -> float:
+            """Seconds trained so far, over every run of this folder (resumes included)."""
+            return time.perf_counter() - started + previous_seconds
 
     started = time.perf_counter()
     previous_seconds = state.get("train_seconds", 0.0)
@@ -284,8 +288,6 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
     metrics = [OpCostMetrics()] if config.algo == "recurrent-ppo" else []
     stages = config.stages()
     model = load_model(out) if resume else None
-    previous_seconds = state.get("train_seconds", 0.0)
-    start = time.perf_counter()
     first = True
     while True:
         final = state["stage"] == len(stages) - 1
@@ -317,8 +319,8 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
         checkpoint.save()
         first = False
     model.save(out / MODEL_FILE)
-    seconds = time.perf_counter() - start + previous_seconds
-    summary = {"num_timesteps": model.num_timesteps, "train_seconds": seconds, "bonus_switched_at": schedule.switched_at}
+    summary = {"num_timesteps": model.num_timesteps, "train_seconds": checkpoint.train_seconds(),
+               "bonus_switched_at": schedule.switched_at}
     if config.curriculum:
         summary.update(stages_passed_at=state["stages_passed_at"], final_stage_reached=final)
     _write_atomic(out / RUN_FILE, json.dumps(summary, indent=2))

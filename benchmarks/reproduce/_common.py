@@ -47,12 +47,12 @@ def lam_experiments(base: TrainConfig, lams: list[float], paper: str, method: st
     """The two-stream agent at ``lam = 0`` (no bonus ever) and at each ``lam`` (bonus as ``base`` says),
     named ``<series>_lam<lam>``, or ``<series>_<cost_form>_lam<lam>`` for a ``cost_form`` other than
     the paper's bonus (``lam = 0`` is the same run in every form, and keeps its name)."""
-    form = "" if base.cost_form == "bonus" else f"_{base.cost_form}"
+    bonus = base.cost_form == "bonus"
+    lam_series = series if bonus else f"{series}_{base.cost_form}"
+    lam_method = method if bonus else f"{method}, {base.cost_form} form"
     lam0 = dataclasses.replace(base, lam=0.0, bonus_after=None, cost_form="bonus")
-    method_with_form = method + ("" if base.cost_form == "bonus" else f", {base.cost_form} form")
     return [Experiment(f"{series}_lam0", method, lam0, paper)] + [
-        Experiment(f"{series}{form}_lam{lam:g}", method_with_form, dataclasses.replace(base, lam=lam), paper)
-        for lam in lams
+        Experiment(f"{lam_series}_lam{lam:g}", lam_method, dataclasses.replace(base, lam=lam), paper) for lam in lams
     ]
 
 

@@ -41,4 +41,3 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         action = np.array(action)
         action[0] = self._predict_op if self.np_random.random() < self.predict_probability else self._observe_op
         return action
-
