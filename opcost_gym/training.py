@@ -5,10 +5,10 @@
 * ``RunError``: a problem with a run folder (used, missing, corrupted), for the command line to report.
 
 A run folder holds ``config.json``, ``model.zip`` and ``run.json`` (steps, training seconds and when
-the bonus came on; both written when training finishes), ``checkpoints/`` (the latest
-model and its ``state.json``), ``monitor/`` (SB3 ``Monitor`` CSVs; ``monitor/stage<i>/`` for each
-curriculum stage), ``progress.csv`` (and a ``progress_from_<step>.csv`` for each resume) and ``tb/``
-(TensorBoard).
+the bonus came on; both written when training finishes), ``checkpoints/`` (the latest checkpoint,
+from which ``--resume`` continues exactly: see ``opcost_gym.checkpoint``), ``monitor/`` (SB3
+``Monitor`` CSVs; ``monitor/stage<i>/`` for each curriculum stage), ``progress.csv`` (and a
+``progress_from_<step>.csv`` for each resume) and ``tb/`` (TensorBoard).
 
 A curriculum (``TrainConfig.curriculum``) trains on easier envs first: each stage's ``env_kwargs``
 until the agent solves it, then the next, ending on the run's own env, where the bonus schedule runs.
@@ -20,9 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import platform
-import time
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -30,6 +28,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from opcost_gym.checkpoint import CHECKPOINT_DIR, STATE_FILE, Checkpoint, restore, write_atomic
 from opcost_gym.envs.random_gate import RandomGate
 from opcost_gym.pathways import COST_FORMS
 from opcost_gym.sb3.callbacks import BONUS_METRICS
@@ -40,7 +39,6 @@ ALGOS = ("opcost-ppo", "recurrent-ppo")
 CONFIG_FILE = "config.json"
 MODEL_FILE = "model.zip"
 RUN_FILE = "run.json"
-CHECKPOINT_DIR = "checkpoints"
 _PACKAGES = ("opcost_gym", "gymnasium", "minigrid", "vizdoom", "stable_baselines3", "sb3_contrib", "torch", "numpy")
 
 
@@ -207,50 +205,6 @@ def load_model(run: Path, device: str = "cpu"):
         raise RunError(f"{path} is corrupted: {error}") from error
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def _checkpoint_callback(run: Path, every: int, schedule, state: dict[str, Any]):
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class Checkpoint(BaseCallback):
-        """Saves the model and ``state`` (with the bonus schedule's and the clock's) every ``every``
-        env steps, atomically."""
-
-        def __init__(self):
-            super().__init__()
-            self.last = 0
-
-        def _on_training_start(self) -> None:
-            self.last = self.num_timesteps
-
-        def _on_step(self) -> bool:
-            if self.num_timesteps - self.last >= every:
-                self.save()
-            return True
-
-        def save(self) -> None:
-            folder = run / CHECKPOINT_DIR
-            folder.mkdir(exist_ok=True)
-            self.model.save(folder / "model.tmp.zip")
-            os.replace(folder / "model.tmp.zip", folder / MODEL_FILE)
-            state.update(num_timesteps=self.model.num_timesteps, bonus_switched_at=schedule.switched_at,
-                         train_seconds=self.train_seconds())
-            _write_atomic(folder / "state.json", json.dumps(state))
-            self.last = self.model.num_timesteps
-
-        def train_seconds(self) -> float:
-            """Seconds trained so far, over every run of this folder (resumes included)."""
-            return time.perf_counter() - started + previous_seconds
-
-    started = time.perf_counter()
-    previous_seconds = state.get("train_seconds", 0.0)
-    return Checkpoint()
-
-
 def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_bar: bool = True):
     """Trains ``config`` into the run folder ``out``, or with ``resume`` continues the run there from
     its last checkpoint. Returns the trained model."""
@@ -262,7 +216,7 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
     out = Path(out)
     if resume:
         config = load_config(out)
-        state_path = out / CHECKPOINT_DIR / "state.json"
+        state_path = out / CHECKPOINT_DIR / STATE_FILE
         if (out / MODEL_FILE).is_file():
             raise RunError(f"{out} has finished training: nothing to resume")
         if not state_path.is_file():
@@ -276,7 +230,7 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
             raise RunError(f"{out} is not an empty folder; choose a new one, or resume a run with --resume")
         out.mkdir(parents=True, exist_ok=True)
         record = {"config": config.to_json(), "versions": package_versions()}
-        _write_atomic(out / CONFIG_FILE, json.dumps(record, indent=2))
+        write_atomic(out / CONFIG_FILE, json.dumps(record, indent=2).encode())
         state = {"num_timesteps": 0, "bonus_switched_at": None}
     state.setdefault("stage", 0)
     state.setdefault("stages_passed_at", [])
@@ -284,7 +238,8 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
     schedule = BonusSchedule(config.lam, after_success=config.bonus_after, window=config.bonus_window,
                              ramp_steps=config.bonus_ramp, metric=config.bonus_metric)
     schedule.switched_at = state["bonus_switched_at"]
-    checkpoint = _checkpoint_callback(out, config.checkpoint_every, schedule, state)
+    schedule.outcomes.extend(state.get("bonus_outcomes", []))
+    checkpoint = Checkpoint(out, config.checkpoint_every, state, schedule)
     metrics = [OpCostMetrics()] if config.algo == "recurrent-ppo" else []
     stages = config.stages()
     model = load_model(out) if resume else None
@@ -298,15 +253,21 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
             monitor_dir=str(out / "monitor" if final else out / "monitor" / f"stage{state['stage']}"),
             monitor_kwargs={"override_existing": not (resume and first)},
         )
+        stop = None if final else StopWhenSolved(config.curriculum_after, config.bonus_window, config.bonus_metric)
         if model is None:
             model = _algo_class(config.algo)(OpCostPolicy, env, **_algo_kwargs(config))
+        elif resume and first:
+            envs_restored = restore(out, env)
+            model.set_env(env, force_reset=not envs_restored)
+            if stop is not None:
+                stop.outcomes.extend(state.get("stage_outcomes", []))
         else:
             model.set_env(env)
         if first:
             csv_name = f"progress_from_{state['num_timesteps']}.csv" if resume else "progress.csv"
             model.set_logger(Logger(str(out), [CSVOutputFormat(str(out / csv_name)),
                                                TensorBoardOutputFormat(str(out / "tb"))]))
-        stop = None if final else StopWhenSolved(config.curriculum_after, config.bonus_window, config.bonus_metric)
+        checkpoint.envs, checkpoint.stop = env, stop
         remaining = config.steps - model.num_timesteps
         if remaining > 0:
             model.learn(remaining, callback=[schedule if final else stop, checkpoint] + metrics,
@@ -316,14 +277,15 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
             break
         state["stage"] += 1
         state["stages_passed_at"].append(model.num_timesteps)
-        checkpoint.save()
+        checkpoint.stop = None
+        checkpoint.save(with_envs=False)
         first = False
     model.save(out / MODEL_FILE)
     summary = {"num_timesteps": model.num_timesteps, "train_seconds": checkpoint.train_seconds(),
                "bonus_switched_at": schedule.switched_at}
     if config.curriculum:
         summary.update(stages_passed_at=state["stages_passed_at"], final_stage_reached=final)
-    _write_atomic(out / RUN_FILE, json.dumps(summary, indent=2))
+    write_atomic(out / RUN_FILE, json.dumps(summary, indent=2).encode())
     return model
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch as th
 from typer.testing import CliRunner
 
 from opcost_gym.cli import DEMO_LAMS, app
@@ -114,17 +115,62 @@ def kill_at_update(monkeypatch, update: int) -> None:
 def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
     run = tmp_path / "killed"
     with monkeypatch.context() as patch:
-        kill_at_update(patch, 2)  # the run dies after its checkpoint at step 64
+        kill_at_update(patch, 2)  # the run dies after its checkpoint at step 32, before its second update
         result = invoke("train", ENV, "--steps", 128, "--checkpoint-every", 32, *TINY, "--out", run)
     assert result.exit_code != 0 and not (run / "model.zip").exists()
-    assert json.loads((run / "checkpoints/state.json").read_text())["num_timesteps"] == 64
+    assert json.loads((run / "checkpoints/state.json").read_text())["num_timesteps"] == 32
 
     result = invoke("train", "--resume", run)
     assert result.exit_code == 0, result.output
-    assert (run / "progress.csv").is_file() and (run / "progress_from_64.csv").is_file()
+    assert (run / "progress.csv").is_file() and (run / "progress_from_32.csv").is_file()
     assert OpCostPPO.load(run / "model.zip").num_timesteps == 128
     result = invoke("train", "--resume", run)
     assert result.exit_code == 2 and "finished training" in result.output
+
+
+# the bonus switches on once a window of episodes has ended and ramps over 1000 steps, so a resume that
+# lost when it switched on, or the episodes of its window, trains on another lam
+BONUS = ["--lam", 0.5, "--bonus-after", 0, "--hp", "bonus_ramp=1000"]
+
+
+def parameters_at_updates(monkeypatch) -> list[dict]:
+    """Records the policy's parameters as each ``OpCostPPO.train`` call begins."""
+    seen: list[dict] = []
+    original = OpCostPPO.train
+
+    def train(self):
+        seen.append({key: value.clone() for key, value in self.policy.state_dict().items()})
+        original(self)
+
+    monkeypatch.setattr(OpCostPPO, "train", train)
+    return seen
+
+
+@pytest.mark.parametrize("window", [2, 12])  # on this machine the bonus came on at step 8 and 130
+def test_a_resumed_run_makes_the_updates_of_an_uninterrupted_one(tmp_path, monkeypatch, window):
+    args = [ENV, "--steps", 160, "--checkpoint-every", 64, *TINY, *BONUS, "--hp", f"bonus_window={window}"]
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    assert invoke("train", *args, "--out", whole).exit_code == 0
+    with monkeypatch.context() as patch:
+        kill_at_update(patch, 4)  # the checkpoint is taken as the third rollout starts, at step 64
+        assert invoke("train", *args, "--out", killed).exit_code != 0
+    state = json.loads((killed / "checkpoints/state.json").read_text())
+    assert state["num_timesteps"] == 64 and len(state["bonus_outcomes"]) > 0
+    saved = OpCostPPO.load(killed / "checkpoints/model.zip").policy.state_dict()
+
+    with monkeypatch.context() as patch:
+        updates = parameters_at_updates(patch)
+        result = invoke("train", "--resume", killed)
+    assert result.exit_code == 0, result.output
+    assert len(updates) == 3  # the rollouts from step 64 to 160
+    for key in saved:
+        assert th.equal(updates[0][key], saved[key]), key
+    resumed = OpCostPPO.load(killed / "model.zip")
+    uninterrupted = OpCostPPO.load(whole / "model.zip")
+    for key, value in uninterrupted.policy.state_dict().items():
+        assert th.equal(resumed.policy.state_dict()[key], value), key
+    whole_summary, resumed_summary = (json.loads((folder / "run.json").read_text()) for folder in (whole, killed))
+    assert resumed_summary["bonus_switched_at"] == whole_summary["bonus_switched_at"] is not None
 
 
 CURRICULUM = ["--hp", 'curriculum=[{"size": 5}]', "--hp", "bonus_window=1"]

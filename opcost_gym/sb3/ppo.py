@@ -3,6 +3,7 @@
 * ``gae``: generalised advantage estimation over a rollout, for either stream.
 * ``TwoStreamRolloutBuffer``: sb3-contrib's recurrent Dict buffer plus the actor stream and per-head
   log-probabilities.
+* ``clipped_surrogate`` and ``two_stream_loss``: the loss of one minibatch, from the policy's outputs.
 * ``OpCostPPO``: a ``RecurrentPPO`` whose policy is an ``OpCostPolicy``.
 """
 
@@ -19,9 +20,9 @@ from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.utils import obs_as_tensor
 
 from opcost_gym.sb3.callbacks import OpCostMetrics
-from opcost_gym.sb3.policy import OpCostPolicy
+from opcost_gym.sb3.policy import OpCostPolicy, StreamOutputs
 
-__all__ = ["OpCostPPO", "TwoStreamRolloutBuffer", "gae"]
+__all__ = ["OpCostPPO", "TwoStreamRolloutBuffer", "gae", "clipped_surrogate", "two_stream_loss"]
 
 
 def gae(
@@ -114,13 +115,76 @@ def _masked_mean(values: th.Tensor, mask: th.Tensor) -> th.Tensor:
     return values[mask].mean()
 
 
-def _clipped_surrogate(log_prob, old_log_prob, advantages, mask, clip_range, normalize):
+def clipped_surrogate(
+    log_prob: th.Tensor,
+    old_log_prob: th.Tensor,
+    advantages: th.Tensor,
+    mask: th.Tensor,
+    clip_range: float,
+    normalize: bool,
+) -> tuple[th.Tensor, th.Tensor]:
+    """PPO's clipped policy loss of one head over the ``mask``ed rows, and the fraction of them whose
+    ratio left ``[1 - clip_range, 1 + clip_range]``. With ``normalize`` the advantages are first
+    standardised over the masked rows."""
     if normalize:
         advantages = (advantages - advantages[mask].mean()) / (advantages[mask].std() + 1e-8)
     ratio = th.exp(log_prob - old_log_prob)
     loss = -_masked_mean(th.min(advantages * ratio, advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)), mask)
     clip_fraction = _masked_mean((th.abs(ratio - 1) > clip_range).float(), mask)
     return loss, clip_fraction
+
+
+def two_stream_loss(
+    out: StreamOutputs,
+    data: TwoStreamSamples,
+    *,
+    clip_range: float,
+    normalize_advantage: bool,
+    vf_coef: float,
+    ent_coef: float,
+    gate_ent_coef: float,
+    prediction_coef: float,
+) -> dict[str, th.Tensor]:
+    """The loss of one minibatch and its terms, keyed as logged under ``train/``.
+
+    The actor is clipped on its own log-probability with the actor stream's advantages, the gate on
+    its own with the gate stream's; ``value_net`` is fitted to the gate stream's returns and
+    ``ext_value_net`` to the actor stream's. ``approx_kl`` is of the joint action."""
+    mask = data.mask > 1e-8
+    actor_loss, actor_clip = clipped_surrogate(
+        out.actor_log_prob, data.old_actor_log_prob, data.ext_advantages, mask, clip_range, normalize_advantage
+    )
+    gate_loss, gate_clip = clipped_surrogate(
+        out.gate_log_prob, data.old_gate_log_prob, data.advantages, mask, clip_range, normalize_advantage
+    )
+    gate_value_loss = _masked_mean((data.returns - out.gate_values) ** 2, mask)
+    actor_value_loss = _masked_mean((data.ext_returns - out.ext_values) ** 2, mask)
+    actor_entropy = _masked_mean(out.actor_entropy, mask)
+    gate_entropy = _masked_mean(out.gate_entropy, mask)
+    loss = (
+        actor_loss
+        + gate_loss
+        + vf_coef * (gate_value_loss + actor_value_loss)
+        - ent_coef * actor_entropy
+        - gate_ent_coef * gate_entropy
+        + prediction_coef * out.prediction_loss
+    )
+    with th.no_grad():
+        log_ratio = out.gate_log_prob + out.actor_log_prob - data.old_log_prob
+        approx_kl = _masked_mean((th.exp(log_ratio) - 1) - log_ratio, mask)
+    return {
+        "loss": loss,
+        "actor_policy_loss": actor_loss,
+        "gate_policy_loss": gate_loss,
+        "actor_value_loss": actor_value_loss,
+        "gate_value_loss": gate_value_loss,
+        "actor_entropy": actor_entropy,
+        "gate_entropy": gate_entropy,
+        "actor_clip_fraction": actor_clip,
+        "gate_clip_fraction": gate_clip,
+        "prediction_loss": out.prediction_loss,
+        "approx_kl": approx_kl,
+    }
 
 
 class OpCostPPO(RecurrentPPO):
@@ -237,46 +301,21 @@ class OpCostPPO(RecurrentPPO):
         continue_training = True
         for _ in range(self.n_epochs):
             for data in self.rollout_buffer.get(self.batch_size):
-                mask = data.mask > 1e-8
                 out = self.policy.evaluate_streams(
                     data.observations, data.actions, data.lstm_states.pi[0], data.episode_starts
                 )
-                actor_loss, actor_clip = _clipped_surrogate(
-                    out.actor_log_prob, data.old_actor_log_prob, data.ext_advantages, mask, clip_range,
-                    self.normalize_advantage,
+                terms = two_stream_loss(
+                    out, data, clip_range=clip_range, normalize_advantage=self.normalize_advantage,
+                    vf_coef=self.vf_coef, ent_coef=self.ent_coef, gate_ent_coef=self.gate_ent_coef,
+                    prediction_coef=self.prediction_coef,
                 )
-                gate_loss, gate_clip = _clipped_surrogate(
-                    out.gate_log_prob, data.old_gate_log_prob, data.advantages, mask, clip_range,
-                    self.normalize_advantage,
-                )
-                gate_value_loss = _masked_mean((data.returns - out.gate_values) ** 2, mask)
-                ext_value_loss = _masked_mean((data.ext_returns - out.ext_values) ** 2, mask)
-                actor_entropy = _masked_mean(out.actor_entropy, mask)
-                gate_entropy = _masked_mean(out.gate_entropy, mask)
-                loss = (
-                    actor_loss
-                    + gate_loss
-                    + self.vf_coef * (gate_value_loss + ext_value_loss)
-                    - self.ent_coef * actor_entropy
-                    - self.gate_ent_coef * gate_entropy
-                    + self.prediction_coef * out.prediction_loss
-                )
-                with th.no_grad():
-                    log_ratio = out.gate_log_prob + out.actor_log_prob - data.old_log_prob
-                    approx_kl = _masked_mean((th.exp(log_ratio) - 1) - log_ratio, mask).item()
-                for key, value in (
-                    ("actor_policy_loss", actor_loss), ("gate_policy_loss", gate_loss),
-                    ("actor_value_loss", ext_value_loss), ("gate_value_loss", gate_value_loss),
-                    ("actor_entropy", actor_entropy), ("gate_entropy", gate_entropy),
-                    ("actor_clip_fraction", actor_clip), ("gate_clip_fraction", gate_clip),
-                    ("prediction_loss", out.prediction_loss), ("approx_kl", approx_kl), ("loss", loss),
-                ):
-                    logs[key].append(value.item() if isinstance(value, th.Tensor) else value)
-                if self.target_kl is not None and approx_kl > 1.5 * self.target_kl:
+                for key, value in terms.items():
+                    logs[key].append(value.item())
+                if self.target_kl is not None and terms["approx_kl"].item() > 1.5 * self.target_kl:
                     continue_training = False
                     break
                 self.policy.optimizer.zero_grad()
-                loss.backward()
+                terms["loss"].backward()
                 th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
                 self.policy.optimizer.step()
             self._n_updates += 1

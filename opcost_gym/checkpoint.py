@@ -1,0 +1,139 @@
+"""Checkpoints of a training run, from which a killed run resumes as if it had never stopped.
+
+A checkpoint is taken between two rollouts and holds, in the run's ``checkpoints/``:
+
+* ``model.zip``: the parameters, the optimizer's state and the last observation and recurrent state;
+* ``state.json``: the step count, the training clock, the bonus schedule (when it switched on and
+  its window of outcomes) and the curriculum (stage, when each passed, the stage's window);
+* ``resume.pkl``: the random generators (torch, numpy, ``random``) and each env's state, episodes in
+  progress included.
+
+Resumed on the same machine, the run then makes the same updates as an uninterrupted one. An env
+whose state does not survive pickling (ViZDoom's game) starts new episodes instead, as does a run
+resumed at the end of a curriculum stage, where the envs are made anew in any case.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from opcost_gym.sb3.callbacks import BonusSchedule, StopWhenSolved
+
+__all__ = ["Checkpoint", "restore", "CHECKPOINT_DIR", "STATE_FILE"]
+
+CHECKPOINT_DIR = "checkpoints"
+MODEL_FILE = "model.zip"
+STATE_FILE = "state.json"
+RESUME_FILE = "resume.pkl"
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+class Checkpoint(BaseCallback):
+    """Saves a checkpoint into ``run/checkpoints`` at the first rollout start ``every`` env steps after
+    the last one. ``state`` is the run's resumable state (``stage``, ``stages_passed_at`` and what an
+    earlier checkpoint held); ``envs`` and ``stop`` are set by the training loop for each stage."""
+
+    def __init__(self, run: Path, every: int, state: dict[str, Any], schedule: BonusSchedule):
+        super().__init__()
+        self.folder = Path(run) / CHECKPOINT_DIR
+        self.every = every
+        self.state = state
+        self.schedule = schedule
+        self.envs: DummyVecEnv | None = None
+        self.stop: StopWhenSolved | None = None
+        self.last = 0
+        self._started = time.perf_counter()
+        self._previous_seconds = state.get("train_seconds", 0.0)
+
+    def _on_training_start(self) -> None:
+        self.last = self.num_timesteps
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps - self.last >= self.every:
+            self.save()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def save(self, with_envs: bool = True) -> None:
+        """Writes the checkpoint; ``with_envs=False`` leaves the envs out (they are made anew)."""
+        self.folder.mkdir(exist_ok=True)
+        self.model.save(self.folder / "model.tmp.zip")
+        os.replace(self.folder / "model.tmp.zip", self.folder / MODEL_FILE)
+        envs = _env_states(self.envs) if with_envs and self.envs is not None else None
+        rng = {"torch": th.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}
+        write_atomic(self.folder / RESUME_FILE, pickle.dumps({"rng": rng, "envs": envs}))
+        self.state.update(
+            num_timesteps=self.model.num_timesteps,
+            train_seconds=self.train_seconds(),
+            bonus_switched_at=self.schedule.switched_at,
+            bonus_outcomes=list(self.schedule.outcomes),
+            stage_outcomes=list(self.stop.outcomes) if self.stop is not None else [],
+        )
+        write_atomic(self.folder / STATE_FILE, json.dumps(self.state).encode())
+        self.last = self.model.num_timesteps
+
+    def train_seconds(self) -> float:
+        """Seconds trained so far, over every run of this folder (resumes included)."""
+        return time.perf_counter() - self._started + self._previous_seconds
+
+
+def _env_states(envs: DummyVecEnv) -> list[dict[str, Any]] | None:
+    """Each ``Monitor``'s inner env, pickled, and its episode in progress; ``None`` if one does not pickle."""
+    try:
+        return [{"env": pickle.dumps(monitor.env), "rewards": list(monitor.rewards), "needs_reset": monitor.needs_reset}
+                for monitor in envs.envs]
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return None
+
+
+def _unpickle_env(blob: bytes):
+    """The env saved in ``blob``, or ``None`` if the copy cannot go on stepping (its state was lost)."""
+    probe = None
+    try:
+        probe = pickle.loads(blob)
+        probe.step(probe.action_space.sample())
+    except Exception:  # an env that must be reset after unpickling, whatever it raises
+        return None
+    finally:
+        if probe is not None:
+            probe.close()
+    return pickle.loads(blob)
+
+
+def restore(run: Path, envs: DummyVecEnv) -> bool:
+    """Puts the checkpoint's random generators back and, where it holds them, its env states into
+    ``envs`` (``Monitor``-wrapped, as ``make_vec_env`` builds them). Returns whether the envs were
+    restored: if so the model's last observation is theirs and must be kept. Call it after the model
+    is loaded, which reseeds the generators."""
+    with open(Path(run) / CHECKPOINT_DIR / RESUME_FILE, "rb") as file:
+        saved = pickle.load(file)
+    restored = False
+    if saved["envs"] is not None and len(saved["envs"]) == len(envs.envs):
+        inner = [_unpickle_env(env_state["env"]) for env_state in saved["envs"]]
+        if all(env is not None for env in inner):
+            for monitor, env, env_state in zip(envs.envs, inner, saved["envs"]):
+                monitor.env = env
+                monitor.rewards = env_state["rewards"]
+                monitor.needs_reset = env_state["needs_reset"]
+            restored = True
+    th.set_rng_state(saved["rng"]["torch"])
+    np.random.set_state(saved["rng"]["numpy"])
+    random.setstate(saved["rng"]["random"])
+    return restored
