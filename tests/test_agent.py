@@ -354,3 +354,117 @@ def test_encoder_overridden_through_policy_kwargs(tmp_path):
     assert isinstance(model.policy.encoder, MeanEncoder) and model.policy.encoder.calls > 0
     model.save(tmp_path / "model.zip")
     assert OpCostPPO.load(tmp_path / "model.zip").policy.encoder.scale == 0.1
+
+
+class RecordingLogger:
+    def __init__(self):
+        self.values: dict = {}
+
+    def record(self, key, value, exclude=None):
+        self.values[key] = value
+
+
+def step_info(observed: bool, reward_ext: float, episode: dict | None = None) -> dict:
+    info = {"observed": observed, "reward_ext": reward_ext}
+    if episode is not None:
+        info["opcost_episode"] = episode
+    return info
+
+
+def test_metrics_logged_from_hand_fed_steps():
+    metrics = OpCostMetrics(window=2)
+    policy = SimpleNamespace(encoder_calls=0, rows_seen=0)
+    policy.reset_counters = lambda: policy.__dict__.update(encoder_calls=0, rows_seen=0)
+    logger = RecordingLogger()
+    env = SimpleNamespace(env_method=lambda *args, **kwargs: [0.25])
+    metrics.model = SimpleNamespace(policy=policy, logger=logger, get_env=lambda: env)
+    metrics._on_rollout_start()
+    episode_a = {"prediction_rate": 0.5, "energy": 6.0}
+    episode_b = {"prediction_rate": 0.0, "energy": 4.0}
+    episode_c = {"prediction_rate": 1.0, "energy": 2.0}
+    for infos in (
+        [step_info(True, 1.0), step_info(False, 0.5)],
+        [step_info(False, 2.0, episode_a), step_info(False, 0.5)],
+        [step_info(True, 4.0), step_info(True, 3.0, episode_b)],
+        [step_info(False, 1.0, episode_c), step_info(True, 0.0)],
+    ):
+        metrics.locals = {"infos": infos}
+        metrics._on_step()
+    policy.encoder_calls, policy.rows_seen = 3, 8
+    metrics._on_rollout_end()
+    assert logger.values == {
+        "opcost/prediction_rate": 1 - 4 / 8,
+        "opcost/episode_prediction_rate": (0.0 + 1.0) / 2,  # the last two episodes
+        "opcost/energy_per_episode": (4.0 + 2.0) / 2,
+        "opcost/episode_return_ext": ((0.5 + 0.5 + 3.0) + (4.0 + 1.0)) / 2,
+        "opcost/lam": 0.25,
+        "opcost/encoder_calls_per_step": 3 / 8,
+    }
+    metrics._on_rollout_start()
+    assert policy.encoder_calls == 0 and policy.rows_seen == 0
+
+
+def ended(returns_and_lengths, done=True) -> dict:
+    infos = [{"episode": {"r": r, "l": length}} for r, length in returns_and_lengths]
+    return {"infos": infos, "dones": [done] * len(infos)}
+
+
+def test_bonus_schedule_on_the_return_reads_the_episode_return():
+    env = tick_vec_env(n_envs=1)
+    schedule = BonusSchedule(lam=0.3, after_success=4.0, window=2, metric="return")
+    schedule.model = SimpleNamespace(get_env=lambda: env)
+    schedule._on_training_start()
+    for rollout_locals in (ended([(1.0, 50), (2.0, 50)]), ended([(9.0, 1)], done=False)):
+        schedule.locals = rollout_locals
+        schedule._on_step()
+    assert list(schedule.outcomes) == [1.0, 2.0] and schedule.switched_at is None
+    schedule.num_timesteps = 40
+    schedule.locals = ended([(6.0, 1), (7.0, 1)])
+    schedule._on_step()
+    assert schedule.switched_at == 40 and env.env_method("get_wrapper_attr", "lam") == [0.3]
+
+
+def test_stop_when_solved_on_the_return():
+    stop = StopWhenSolved(threshold=5.0, window=2, metric="return")
+    stop.locals = ended([(4.0, 100), (5.0, 100)])
+    assert stop._on_step() and not stop.solved
+    stop.locals = ended([(6.0, 1)])
+    assert not stop._on_step() and stop.solved
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"lam": -0.1}, "lam must be a finite float >= 0"),
+        ({"lam": 1.0, "after_success": float("nan")}, "after_success must be a finite float or None"),
+        ({"lam": 1.0, "ramp_steps": -1}, "ramp_steps >= 0"),
+    ],
+)
+def test_bonus_schedule_nan_and_negative_settings(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        BonusSchedule(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [({"threshold": 0.5, "window": 0}, "window must be >= 1"),
+     ({"threshold": float("nan")}, "threshold must be a finite float")],
+)
+def test_stop_when_solved_bad_input(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        StopWhenSolved(**kwargs)
+
+
+def test_ppo_bad_input():
+    with pytest.raises(ValueError, match="clip_range_vf must be None"):
+        OpCostPPO(OpCostPolicy, tick_vec_env(), clip_range_vf=0.2)
+    with pytest.raises(ValueError, match="prediction_coef must be a finite float >= 0"):
+        OpCostPPO(OpCostPolicy, tick_vec_env(), prediction_coef=float("nan"))
+    with pytest.raises(ValueError, match="prediction_coef needs update_rule='replace'"):
+        OpCostPPO(OpCostPolicy, tick_vec_env(), prediction_coef=0.1, policy_kwargs=dict(update_rule="fused"))
+
+
+def test_policy_needs_the_wrappers_multidiscrete_action_space():
+    env = OpCostWrapper(TickEnv())
+    with pytest.raises(ValueError, match="action_space must be an OpCostWrapper's MultiDiscrete"):
+        OpCostPolicy(env.observation_space, gym.spaces.Discrete(6), lambda _: 1e-3)

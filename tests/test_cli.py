@@ -1,6 +1,7 @@
 """The opcost command line end to end, on tiny budgets."""
 
 import json
+import re
 import struct
 from pathlib import Path
 
@@ -11,6 +12,7 @@ from typer.testing import CliRunner
 
 from opcost_gym.cli import DEMO_LAMS, app
 from opcost_gym.sb3 import OpCostPPO
+from opcost_gym.evaluation import evaluate
 from opcost_gym.training import TrainConfig, make_env
 
 ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
@@ -312,3 +314,45 @@ def test_wilson_interval_for_the_success_rate():
     success = summarize(episodes)["success"]
     assert success["mean"] == 0.9
     assert success["low"] == pytest.approx(0.5958, abs=1e-4) and success["high"] == pytest.approx(0.9821, abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("algo", "a2c", "algo must be one of"),
+        ("cost_form", "tax", "cost_form must be one of"),
+        ("n_envs", 0, "n_envs must be an integer >= 1"),
+        ("n_steps", 1.5, "n_steps must be an integer >= 1"),
+        ("batch_size", 0, "batch_size must be an integer >= 1"),
+        ("n_epochs", 0, "n_epochs must be an integer >= 1"),
+        ("k", 0, "k must be an integer >= 1"),
+        ("hidden_size", -4, "hidden_size must be an integer >= 1"),
+        ("checkpoint_every", 0, "checkpoint_every must be an integer >= 1"),
+        ("bonus_window", 0, "bonus_window must be an integer >= 1"),
+        ("learning_rate", float("nan"), "learning_rate must be a finite number >= 0"),
+        ("gamma", -0.1, "gamma must be a finite number >= 0"),
+        ("ent_coef", float("inf"), "ent_coef must be a finite number >= 0"),
+        ("gate_ent_coef", -1, "gate_ent_coef must be a finite number >= 0"),
+        ("prediction_coef", "1", "prediction_coef must be a finite number >= 0"),
+        ("bonus_metric", "kills", "bonus_metric must be one of"),
+        ("random_gate", 1.5, "random_gate must be a probability in [0, 1]"),
+        ("curriculum", [1], "curriculum must be a list of env_kwargs dicts"),
+        ("curriculum_after", float("nan"), "curriculum_after must be a finite number"),
+        ("bonus_ramp", -1, "bonus_ramp must be an integer >= 0"),
+    ],
+)
+def test_train_config_ranges(field, value, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        TrainConfig(ENV, **{field: value})
+
+
+def test_train_config_takes_the_edges_of_its_ranges():
+    config = TrainConfig(ENV, lam=0, bonus_after=0.0, random_gate=1.0, curriculum_after=1.0, bonus_ramp=0)
+    assert config.stages() == [config]
+    return_floor = TrainConfig(ENV, bonus_metric="return", bonus_after=-5.0, curriculum_after=30.0)
+    assert return_floor.bonus_after == -5.0
+
+
+def test_evaluate_needs_an_episode(trained_run):
+    with pytest.raises(ValueError, match="episodes must be an integer >= 1, actual value: 0"):
+        evaluate(trained_run, episodes=0)

@@ -6,13 +6,15 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env, data_equivalence
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import opcost_gym
 from opcost_gym import OpCostWrapper
-from tests.envs import SPACE_CASES
+from opcost_gym.envs.vizdoom import DownscaleScreen
+from tests.envs import SPACE_CASES, SpaceEnv
 
 REGISTERED_IDS = sorted(
     env_id for env_id, spec in gym.registry.items() if str(spec.entry_point).startswith("opcost_gym")
@@ -131,3 +133,16 @@ def test_sb3_vector_envs(name):
         vec.env_method("set_lam", 0.5)
         assert vec.env_method("get_wrapper_attr", "lam") == [0.5, 0.5]
         vec.close()
+
+
+@pytest.mark.parametrize("factor", [0, 3, 5])
+def test_downscale_screen_needs_a_factor_that_divides_the_screen(factor):
+    screen = SpaceEnv(spaces.Dict({"screen": spaces.Box(0, 255, (6, 8, 3), np.uint8)}), spaces.Discrete(2))
+    with pytest.raises(ValueError, match=f"factor must be >= 1 and divide the screen size 6x8, actual value: {factor}"):
+        DownscaleScreen(screen, factor=factor)
+
+
+def test_downscale_screen_averages_blocks():
+    env = DownscaleScreen(SpaceEnv(spaces.Dict({"screen": spaces.Box(0, 255, (2, 4, 1), np.uint8)}), spaces.Discrete(2)))
+    screen = np.array([[0, 2, 10, 20], [4, 6, 30, 40]], np.uint8)[..., None]
+    np.testing.assert_array_equal(env.observation({"screen": screen})["screen"][..., 0], [[3, 25]])

@@ -1,5 +1,6 @@
 """Learning tests (slow): the agent learns to predict where prediction suffices."""
 
+import minigrid  # noqa: F401  (registers the MiniGrid ids)
 import numpy as np
 import pytest
 from stable_baselines3.common.env_util import make_vec_env

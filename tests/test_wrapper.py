@@ -259,3 +259,59 @@ def test_random_gate_overrides_the_pathway():
         RandomGate(OpCostWrapper(TickEnv()), predict_probability=1.5)
     with pytest.raises(ValueError, match="observes=False"):
         RandomGate(OpCostWrapper(TickEnv(), pathways=[Pathway("a", 1, 1.0, True), Pathway("b", 1, 2.0, True)]), 0.5)
+
+
+def test_masked_observation_last_starts_from_the_reset_observation():
+    env = tick_env(masked_obs="last")
+    env.step([OBSERVE, 1])
+    env.step([OBSERVE, 2])
+    env.reset(seed=1)
+    obs, *_ = env.step([PREDICT, 0])
+    np.testing.assert_array_equal(obs["obs"], [0, 0])  # the reset's observation, not tick 2's
+
+
+@pytest.mark.parametrize(
+    "inner, action, flat",
+    [
+        (spaces.Dict({"move": spaces.Discrete(3), "fire": spaces.Discrete(2)}), {"move": 2, "fire": 1}, [0, 1, 0, 0, 1]),
+        (spaces.Tuple((spaces.Discrete(2), spaces.Discrete(3))), (1, 2), [0, 1, 0, 0, 1]),
+    ],
+)
+def test_dict_and_tuple_actions_go_through_a_dict(inner, action, flat):
+    env = OpCostWrapper(SpaceEnv(spaces.Discrete(4), inner))
+    assert env.action_space == spaces.Dict({"op": spaces.Discrete(2), "action": inner})
+    assert env.observation_space["prev_action"] == spaces.flatten_space(inner)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(obs["prev_action"], np.zeros(len(flat)))
+    obs, *_ = env.step({"op": PREDICT, "action": action})
+    np.testing.assert_array_equal(obs["prev_action"], flat)
+    assert obs["observed"][0] == 0 and env.observation_space.contains(obs)
+
+
+class RecordingSpaceEnv(SpaceEnv):
+    def step(self, action):
+        self.last_action = action
+        return super().step(action)
+
+
+def test_discrete_action_with_a_start():
+    env = OpCostWrapper(RecordingSpaceEnv(spaces.Discrete(4), spaces.Discrete(3, start=2)))
+    assert env.action_space == spaces.MultiDiscrete([2, 3], start=[0, 2])
+    env.reset(seed=0)
+    obs, *_ = env.step([OBSERVE, 4])
+    assert env.unwrapped.last_action == 4 and obs["prev_action"] == 4
+    for action in ([OBSERVE, 1], [OBSERVE, 5]):
+        with pytest.raises(ValueError, match="action must lie in the action space"):
+            env.step(action)
+
+
+def test_multidiscrete_action_with_a_start():
+    inner = spaces.MultiDiscrete([3, 2], start=[-1, 5])
+    env = OpCostWrapper(RecordingSpaceEnv(spaces.Discrete(4), inner))
+    assert env.action_space == spaces.MultiDiscrete([2, 3, 2], start=[0, -1, 5])
+    env.reset(seed=0)
+    obs, *_ = env.step([PREDICT, -1, 6])
+    np.testing.assert_array_equal(env.unwrapped.last_action, [-1, 6])
+    np.testing.assert_array_equal(obs["prev_action"], [-1, 6])
+    with pytest.raises(ValueError, match="action must lie in the action space"):
+        env.step([PREDICT, 2, 6])

@@ -169,6 +169,8 @@ class StopWhenSolved(BaseCallback):
             raise ValueError(f"metric must be one of {BONUS_METRICS}, actual value: {metric!r}")
         if window < 1:
             raise ValueError(f"window must be >= 1, actual value: {window}")
+        if not np.isfinite(threshold):
+            raise ValueError(f"threshold must be a finite float, actual value: {threshold!r}")
         self.threshold = float(threshold)
         self.metric = metric
         self.outcomes: deque[float] = deque(maxlen=window)
