@@ -5,7 +5,7 @@ PYTHON ?= python3
 BIN := $(VENV)/bin
 TORCH := torch==2.13.0
 
-.PHONY: install demo test test-slow bench clean
+.PHONY: install demo test test-slow bench mutants clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,10 +25,18 @@ test: install
 test-slow: install
 	$(BIN)/python -m pytest -m slow
 
+# Mutation testing of the wrapper, the two-stream algorithm, the callbacks and the resume path
+# (pyproject.toml's [tool.mutmut]); about an hour on 2 cores, then the kill rate per module.
+mutants: install
+	$(BIN)/python -m pip install --quiet -e ".[mutation]"
+	rm -rf mutants
+	$(BIN)/mutmut run --max-children 2
+	$(BIN)/python benchmarks/mutation_score.py
+
 bench: install
 	$(BIN)/python benchmarks/wrapper_overhead.py
 	$(BIN)/python benchmarks/train_throughput.py
 	$(BIN)/python benchmarks/encoder_savings.py
 
 clean:
-	rm -rf $(VENV) *.egg-info .pytest_cache
+	rm -rf $(VENV) *.egg-info .pytest_cache mutants

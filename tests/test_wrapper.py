@@ -1,6 +1,7 @@
 """Semantics of OpCostWrapper on seeded, deterministic rollouts."""
 
 import math
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -155,23 +156,26 @@ def test_box_action_goes_through_a_dict():
 
 
 BAD_ARGUMENTS = [
-    ({"pathways": []}, ValueError, "at least 2"),
-    ({"pathways": [Pathway("observe", 1, 1.0, True)]}, ValueError, "at least 2"),
-    ({"pathways": [Pathway("a", 1, 1.0, False), Pathway("b", 1, 1.0, False)]}, ValueError, "observes=True"),
-    ({"pathways": [Pathway("a", 1, 1.0, True), Pathway("a", 1, 1.0, False)]}, ValueError, "unique"),
-    ({"pathways": "observe"}, TypeError, "sequence of Pathway"),
+    ({"pathways": []}, ValueError, "pathways must hold at least 2 pathways, actual number: 0"),
+    ({"pathways": [Pathway("observe", 1, 1.0, True)]}, ValueError, "pathways must hold at least 2 pathways, actual number: 1"),
+    ({"pathways": [Pathway("a", 1, 1.0, False), Pathway("b", 1, 1.0, False)]}, ValueError,
+     "pathways must hold at least one pathway with observes=True, actual: none observes"),
+    ({"pathways": [Pathway("a", 1, 1.0, True), Pathway("a", 1, 1.0, False)]}, ValueError,
+     "pathway names must be unique, actual names: ['a', 'a']"),
+    ({"pathways": "observe"}, TypeError, "pathways must be a sequence of Pathway, actual value: 'observe'"),
     ({"k": 0}, ValueError, "k must be an integer >= 1"),
     ({"lam": math.nan}, ValueError, "lam must be a finite float"),
     ({"lam": "high"}, ValueError, "lam must be a finite float"),
     ({"cost_form": "tax"}, ValueError, "cost_form must be one of ('bonus', 'penalty')"),
     ({"masked_obs": "noise"}, ValueError, "masked_obs must be one of ('zeros', 'last')"),
     ({"delay_action": 7}, ValueError, "delay_action must be 'repeat' or an action of the inner action space"),
+    ({"delay_action": "stay"}, ValueError, "delay_action must be 'repeat' or an action of the inner action space"),
 ]
 
 
 @pytest.mark.parametrize("kwargs, error, message", BAD_ARGUMENTS)
 def test_bad_arguments(kwargs, error, message):
-    with pytest.raises(error, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(error, match="^" + re.escape(message)):
         OpCostWrapper(TickEnv(), **kwargs)
 
 
@@ -315,3 +319,72 @@ def test_multidiscrete_action_with_a_start():
     np.testing.assert_array_equal(obs["prev_action"], [-1, 6])
     with pytest.raises(ValueError, match="action must lie in the action space"):
         env.step([PREDICT, 2, 6])
+
+
+def test_default_lam_is_zero():
+    env = tick_env()
+    _, reward, _, _, info = env.step([PREDICT, 0])
+    assert env.lam == 0.0 and reward == info["reward_ext"] == 1.0
+
+
+def test_pathways_given_as_tuples():
+    env = OpCostWrapper(TickEnv(), pathways=[("look", 1, 2.0, True), ("guess", 1, 1.0, False)])
+    assert env.pathways == (Pathway("look", 1, 2.0, True), Pathway("guess", 1, 1.0, False))
+
+
+def test_spec_rebuilds_every_wrapper_setting():
+    pathways = (Pathway("look", 3, 3.0, True), Pathway("glance", 2, 2.0, True), Pathway("guess", 1, 1.0, False))
+    env = OpCostWrapper(gym.make("CartPole-v1"), pathways, k=5, asynchronous=True, lam=0.3, cost_form="penalty",
+                        delay_action=0, masked_obs="last")
+    rebuilt = gym.make(env.spec)
+    for name, value in (("pathways", pathways), ("lam", 0.3), ("cost_form", "penalty"), ("masked_obs", "last"),
+                        ("_delay_action", 0)):
+        assert rebuilt.get_wrapper_attr(name) == value, name
+    defaults = gym.make(OpCostWrapper(gym.make("CartPole-v1"), k=5, asynchronous=True).spec)
+    assert defaults.get_wrapper_attr("pathways")[0] == Pathway("observe", 5, 5.0, True)
+
+
+class OptionsEnv(TickEnv):
+    def reset(self, *, seed=None, options=None):
+        self.options = options
+        return super().reset(seed=seed)
+
+
+def test_reset_passes_seed_and_options_through():
+    env = OpCostWrapper(OptionsEnv())
+    env.reset(seed=3, options={"start": 2})
+    assert env.unwrapped.options == {"start": 2} and env.unwrapped.np_random_seed == 3
+
+
+def test_masked_tuple_observations_are_fresh_zeros():
+    obs_space = spaces.Tuple((spaces.Box(-1.0, 1.0, (2,), np.float32), spaces.Discrete(3)))
+    env = OpCostWrapper(SpaceEnv(obs_space, spaces.Discrete(2)))
+    env.reset(seed=0)
+    first, *_ = env.step([PREDICT, 0])
+    np.testing.assert_array_equal(first["obs"][0], [0.0, 0.0])
+    assert first["obs"][1] == 0 and env.observation_space.contains(first)
+    first["obs"][0][:] = 7.0
+    second, *_ = env.step([PREDICT, 0])
+    np.testing.assert_array_equal(second["obs"][0], [0.0, 0.0])
+
+
+def test_multidiscrete_keeps_the_inner_dtype():
+    env = OpCostWrapper(RecordingSpaceEnv(spaces.Discrete(4), spaces.MultiDiscrete([3, 2], dtype=np.int32)))
+    assert env.action_space.dtype == np.int32
+    env.reset(seed=0)
+    env.step([OBSERVE, 2, 1])
+    assert env.unwrapped.last_action.dtype == np.int32
+
+
+class OddSpace(spaces.Space):
+    def contains(self, x):
+        return True
+
+
+def test_spaces_that_are_not_gymnasiums_are_refused():
+    with pytest.raises(TypeError, match="^env.observation_space must be made of gymnasium's own spaces"):
+        OpCostWrapper(SpaceEnv(spaces.Dict({"odd": OddSpace()}), spaces.Discrete(2)))
+    env = TickEnv()
+    env.action_space = "left or right"
+    with pytest.raises(TypeError, match="^env.action_space must be a gymnasium Space, actual value: 'left or right'"):
+        OpCostWrapper(env)
