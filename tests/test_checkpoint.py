@@ -1,0 +1,134 @@
+"""What a checkpoint holds and how ``restore`` puts it back, on hand-made envs and a stand-in model."""
+
+import json
+import pickle
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from opcost_gym import OpCostWrapper
+from opcost_gym.checkpoint import Checkpoint, restore
+from opcost_gym.sb3 import BonusSchedule, StopWhenSolved
+from tests.envs import TickEnv
+
+
+class ForgetfulTickEnv(TickEnv):
+    """Loses its episode when pickled, as ViZDoom's game does: it must be reset before stepping again."""
+
+    def __setstate__(self, state):
+        self.__dict__.update(state, tick=None)
+
+    def step(self, action):
+        assert self.tick is not None, "reset before step"
+        return super().step(action)
+
+
+def tick_envs(env_class=TickEnv):
+    return make_vec_env(lambda: OpCostWrapper(env_class()), n_envs=2, seed=0)
+
+
+def fake_model(steps: int):
+    return SimpleNamespace(num_timesteps=steps, save=lambda path: Path(path).write_bytes(b"model"))
+
+
+def checkpoint_at(tmp_path, monkeypatch, envs, steps=40, state=None) -> Checkpoint:
+    clock = iter(range(100, 200, 3))  # each reading 3 s after the last
+    monkeypatch.setattr("opcost_gym.checkpoint.time.perf_counter", lambda: next(clock))
+    schedule = BonusSchedule(lam=0.5, window=3)
+    schedule.switched_at = 24
+    schedule.outcomes.extend([1.0, 0.0])
+    checkpoint = Checkpoint(tmp_path, every=10, state={"stage": 1, "train_seconds": 5.0, **(state or {})},
+                            schedule=schedule)
+    checkpoint.model = fake_model(steps)
+    checkpoint.envs = envs
+    checkpoint.stop = StopWhenSolved(0.5, window=4)
+    checkpoint.stop.outcomes.extend([0.0, 1.0, 1.0])
+    return checkpoint
+
+
+def test_state_json_holds_the_clock_schedule_and_stage(tmp_path, monkeypatch):
+    checkpoint = checkpoint_at(tmp_path, monkeypatch, tick_envs())
+    checkpoint.save()
+    state = json.loads((tmp_path / "checkpoints/state.json").read_text())
+    assert state == {"stage": 1, "num_timesteps": 40, "train_seconds": 5.0 + 3.0, "bonus_switched_at": 24,
+                     "bonus_outcomes": [1.0, 0.0], "stage_outcomes": [0.0, 1.0, 1.0]}
+    assert (tmp_path / "checkpoints/model.zip").read_bytes() == b"model" and checkpoint.last == 40
+    checkpoint.stop = None
+    checkpoint.save(with_envs=False)
+    assert json.loads((tmp_path / "checkpoints/state.json").read_text())["stage_outcomes"] == []
+
+
+def test_a_checkpoint_is_due_every_steps_after_the_last(tmp_path, monkeypatch):
+    checkpoint = checkpoint_at(tmp_path, monkeypatch, tick_envs())
+    checkpoint.model.num_timesteps = checkpoint.num_timesteps = 32
+    checkpoint._on_training_start()
+    checkpoint.num_timesteps = 41
+    checkpoint._on_rollout_start()
+    assert not (tmp_path / "checkpoints").exists()
+    checkpoint.num_timesteps = 42
+    checkpoint._on_rollout_start()
+    assert (tmp_path / "checkpoints/state.json").is_file()
+
+
+def step_all(envs, n: int):
+    for _ in range(n):
+        envs.step(np.array([[1, 0], [1, 2]]))
+
+
+def test_restore_puts_back_episodes_in_progress_and_the_generators(tmp_path, monkeypatch):
+    envs = tick_envs()
+    envs.reset()
+    step_all(envs, 3)
+    checkpoint = checkpoint_at(tmp_path, monkeypatch, envs)
+    th.manual_seed(1)
+    np.random.seed(1)
+    checkpoint.save()
+    expected = th.rand(3), np.random.rand(3)
+
+    fresh = tick_envs()
+    fresh.reset()
+    assert restore(tmp_path, fresh)
+    th.testing.assert_close(th.rand(3), expected[0])
+    np.testing.assert_array_equal(np.random.rand(3), expected[1])
+    assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [3, 3]
+    assert [monitor.rewards for monitor in fresh.envs] == [[1.0, 2.0, 3.0]] * 2
+    assert [monitor.needs_reset for monitor in fresh.envs] == [False, False]
+    _, _, _, infos = fresh.step(np.array([[0, 0], [0, 0]]))
+    assert [info["tick"] for info in infos] == [4, 4]
+
+
+def test_restore_without_env_states_keeps_the_envs(tmp_path, monkeypatch):
+    checkpoint = checkpoint_at(tmp_path, monkeypatch, tick_envs())
+    checkpoint.save(with_envs=False)
+    fresh = tick_envs()
+    fresh.reset()
+    assert not restore(tmp_path, fresh)
+    assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [0, 0]
+
+
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_restore_refuses_env_states_of_another_count(tmp_path, monkeypatch, n_envs):
+    envs = tick_envs()
+    envs.reset()
+    step_all(envs, 2)
+    checkpoint_at(tmp_path, monkeypatch, envs).save()
+    other = make_vec_env(lambda: OpCostWrapper(TickEnv()), n_envs=n_envs, seed=0)
+    other.reset()
+    assert not restore(tmp_path, other)
+
+
+def test_envs_that_lose_their_state_when_pickled_start_new_episodes(tmp_path, monkeypatch):
+    envs = tick_envs(ForgetfulTickEnv)
+    envs.reset()
+    step_all(envs, 2)
+    checkpoint_at(tmp_path, monkeypatch, envs).save()
+    with open(tmp_path / "checkpoints/resume.pkl", "rb") as file:
+        assert pickle.load(file)["envs"] is not None  # they pickle, but the copies cannot go on
+    fresh = tick_envs(ForgetfulTickEnv)
+    fresh.reset()
+    assert not restore(tmp_path, fresh)
+    assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [0, 0]
