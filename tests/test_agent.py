@@ -144,6 +144,7 @@ def test_encoder_calls_equal_observed_rows_in_a_rollout(algo):
     observed_rows = int(model.rollout_buffer.observations["observed"].sum())
     assert 0 < observed_rows < 64
     assert model.policy.encoder_calls == observed_rows and model.policy.rows_seen == 64
+    assert len(model.ep_success_buffer) == len(model.ep_info_buffer) > 0  # success read at each episode's end
 
 
 def test_gae_matches_a_hand_computation():
@@ -287,6 +288,23 @@ def test_bonus_schedule_waits_for_success_then_ramps():
     assert env.env_method("get_wrapper_attr", "lam") == [1.0]
 
 
+def test_bonus_schedule_defaults_logs_and_announces_the_switch(capsys):
+    default = BonusSchedule(lam=1.0)
+    assert default.after_success == 0.8 and default.outcomes.maxlen == 100 and default.verbose == 0
+    env = tick_vec_env(n_envs=1)
+    logger = RecordingLogger()
+    for verbose in (0, 1):
+        schedule = _Infos(lam=1.0, after_success=1.0, window=1, verbose=verbose)
+        schedule.model = SimpleNamespace(get_env=lambda: env, logger=logger)
+        schedule._on_training_start()
+        schedule._on_rollout_end()
+        assert logger.values["opcost/bonus_active"] == 0.0
+        schedule.feed([True], steps_each=5)
+        schedule._on_rollout_end()
+        assert logger.values["opcost/bonus_active"] == 1.0
+    assert capsys.readouterr().out == "BonusSchedule: lam switched on at step 5\n"
+
+
 def test_stop_when_solved_ends_learning_on_a_full_solved_window():
     stop = StopWhenSolved(threshold=0.5, window=3)
     steps = []
@@ -424,12 +442,22 @@ def test_bonus_schedule_on_the_return_reads_the_episode_return():
     assert schedule.switched_at == 40 and env.env_method("get_wrapper_attr", "lam") == [0.3]
 
 
-def test_stop_when_solved_on_the_return():
-    stop = StopWhenSolved(threshold=5.0, window=2, metric="return")
+def test_stop_when_solved_on_the_return(capsys):
+    stop = StopWhenSolved(threshold=5.0, window=2, metric="return", verbose=1)
+    assert stop.solved is False
     stop.locals = ended([(4.0, 100), (5.0, 100)])
     assert stop._on_step() and not stop.solved
     stop.locals = ended([(6.0, 1)])
     assert not stop._on_step() and stop.solved
+    assert capsys.readouterr().out == "StopWhenSolved: solved at step 0\n"
+    default = StopWhenSolved(threshold=0.5)
+    assert default.outcomes.maxlen == 100 and default.metric == "success" and default.verbose == 0
+
+
+def test_success_metric_ignores_episodes_without_a_success_flag():
+    stop = StopWhenSolved(threshold=0.5, window=1)
+    stop.locals = ended([(9.0, 1)])
+    assert stop._on_step() and list(stop.outcomes) == []
 
 
 @pytest.mark.parametrize(

@@ -53,7 +53,7 @@ ACTOR_RATIO = [1.5, 0.5, 1.5, 1.1, 3.0]
 OUT = outputs(
     gate_ratio=GATE_RATIO, actor_ratio=ACTOR_RATIO, data=DATA,
     gate_values=[0.5, 2.5, 2.0, 4.0, 0.0], ext_values=[1.0, -1.0, 0.0, 0.0, 0.0],
-    gate_entropy=[0.6, 0.4, 0.5, 0.5, 9.0], actor_entropy=[1.0, 1.2, 0.8, 1.0, 9.0], prediction_loss=0.25,
+    gate_entropy=[0.6, 0.4, 0.5, 0.5, 9.0], actor_entropy=[1.0, 1.4, 0.8, 1.0, 9.0], prediction_loss=0.25,
 )
 COEFS = dict(clip_range=0.2, normalize_advantage=False, vf_coef=0.5, ent_coef=0.1, gate_ent_coef=0.3, prediction_coef=2.0)
 
@@ -98,13 +98,13 @@ def test_two_stream_loss_terms_and_total():
         "gate_policy_loss": gate_policy,
         "gate_value_loss": gate_value,
         "actor_value_loss": actor_value,
-        "actor_entropy": 1.0,
+        "actor_entropy": 1.05,
         "gate_entropy": 0.5,
         "actor_clip_fraction": 0.75,
         "gate_clip_fraction": 1.0,
         "prediction_loss": 0.25,
         "approx_kl": np.mean([x - 1 - np.log(x) for x in (1.5 * 0.7, 0.5 * 1.3, 1.5 * 1.25, 1.1 * 0.5)]),
-        "loss": actor_policy + gate_policy + 0.5 * (gate_value + actor_value) - 0.1 * 1.0 - 0.3 * 0.5 + 2.0 * 0.25,
+        "loss": actor_policy + gate_policy + 0.5 * (gate_value + actor_value) - 0.1 * 1.05 - 0.3 * 0.5 + 2.0 * 0.25,
     }
     assert {key: value.item() for key, value in terms.items()} == pytest.approx(expected)
 
@@ -129,7 +129,7 @@ def tick_model(envs, *, lam=0.5, **kwargs) -> OpCostPPO:
 def test_train_steps_the_optimizer_on_the_two_stream_loss():
     wrappers = [OpCostWrapper(TickEnv(terminate_at=5), lam=0.5), OpCostWrapper(TickEnv(truncate_at=3), lam=0.5)]
     coefs = dict(ent_coef=0.1, gate_ent_coef=0.3, vf_coef=0.7, prediction_coef=0.5)
-    model = tick_model(wrappers, max_grad_norm=0.3, **coefs)
+    model = tick_model(wrappers, batch_size=8, max_grad_norm=0.3, **coefs)
     model.n_epochs = 0  # collect one rollout and leave the parameters alone
     model.learn(16)
     model.n_epochs = 1
@@ -139,19 +139,40 @@ def test_train_steps_the_optimizer_on_the_two_stream_loss():
     np.random.seed(3)
     model.train()
     np.random.seed(3)
-    data = next(model.rollout_buffer.get(16))
-    out = reference.evaluate_streams(data.observations, data.actions, data.lstm_states.pi[0], data.episode_starts)
-    terms = two_stream_loss(out, data, clip_range=0.2, normalize_advantage=True, **coefs)
-    reference.optimizer.zero_grad()
-    terms["loss"].backward()
-    assert th.nn.utils.clip_grad_norm_(reference.parameters(), 0.3) > 0.3  # the clip is active
-    reference.optimizer.step()
+    minibatches = list(model.rollout_buffer.get(8))
+    assert len(minibatches) == 2
+    for data in minibatches:
+        out = reference.evaluate_streams(data.observations, data.actions, data.lstm_states.pi[0], data.episode_starts)
+        terms = two_stream_loss(out, data, clip_range=0.2, normalize_advantage=True, **coefs)
+        reference.optimizer.zero_grad()
+        terms["loss"].backward()
+        assert th.nn.utils.clip_grad_norm_(reference.parameters(), 0.3) > 0.3  # the clip is active
+        reference.optimizer.step()
 
     trained, expected = model.policy.state_dict(), reference.state_dict()
     for key in expected:
         th.testing.assert_close(trained[key], expected[key], msg=key)
     for head in ("gate_net", "actor_net", "value_net", "ext_value_net", "predictor", "encoder"):
         assert any(not th.equal(trained[key], before[key]) for key in trained if key.startswith(head)), head
+
+
+def test_a_rollout_starts_from_the_last_rollouts_hidden_state():
+    model = tick_model([OpCostWrapper(TickEnv(terminate_at=50)), OpCostWrapper(TickEnv(terminate_at=50))])
+    with th.no_grad():  # always predict, so each step's latent depends on the hidden state before it
+        model.policy.gate_net[-1].weight.zero_()
+        model.policy.gate_net[-1].bias.copy_(th.tensor([-50.0, 50.0]))
+    model.n_epochs = 0
+    model.learn(16)
+    hidden = model._last_lstm_states.pi[0].clone()
+    assert hidden.abs().sum() > 0
+    model.learn(16, reset_num_timesteps=False)
+    buffer = model.rollout_buffer
+    np.testing.assert_array_equal(buffer.hidden_states_pi[0], hidden.numpy())
+    first_obs = {key: th.as_tensor(value[0]) for key, value in buffer.observations.items()}
+    with th.no_grad():
+        gate_values, ext_values = model.policy.stream_values(first_obs, hidden, th.zeros(2))
+    np.testing.assert_allclose(buffer.values[0], gate_values.numpy(), rtol=1e-6)
+    np.testing.assert_allclose(buffer.ext_values[0], ext_values.numpy(), rtol=1e-6)
 
 
 def pin_heads(policy: OpCostPolicy, pathway: int, gate_value: float, ext_value: float) -> None:

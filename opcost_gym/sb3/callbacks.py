@@ -179,4 +179,6 @@ class StopWhenSolved(BaseCallback):
     def _on_step(self) -> bool:
         _record_outcomes(self.outcomes, self.locals, self.metric)
         self.solved = _solved(self.outcomes, self.threshold)
+        if self.solved and self.verbose:
+            print(f"StopWhenSolved: solved at step {self.num_timesteps}")
         return not self.solved
