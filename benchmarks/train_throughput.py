@@ -25,8 +25,8 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 import opcost_gym  # noqa: F401  (registers the ids)
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
-from opcost_gym.sb3.policy import PerceptionEncoder
-from opcost_gym.wrapper import RESERVED_KEYS
+from opcost_gym.sb3.torch_layers import PerceptionEncoder
+from opcost_gym.wrappers import RESERVED_KEYS
 
 ENV_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 

@@ -11,8 +11,8 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 
 import opcost_gym  # noqa: F401  (registers the ids)
-from opcost_gym.evaluation import episode_steps
-from opcost_gym.sb3 import BonusSchedule, OpCostPolicy, OpCostPPO
+from opcost_gym.experiment import episode_steps
+from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy, OpCostPPO
 
 ENV_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 
@@ -23,7 +23,8 @@ args = parser.parse_args()
 
 env = make_vec_env(ENV_ID, n_envs=16, seed=0)
 model = OpCostPPO(OpCostPolicy, env, n_steps=64, batch_size=512, learning_rate=5e-4, seed=0)
-model.learn(args.steps, callback=BonusSchedule(lam=args.lam, after_success=0.8), progress_bar=True)
+schedule = BonusSchedule(lam=args.lam, after_success=0.8)
+model.learn(args.steps, callback=[schedule, OpCostMetrics()], progress_bar=True)
 
 eval_env = gym.make(ENV_ID)
 successes, rates = [], []

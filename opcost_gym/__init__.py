@@ -1,9 +1,10 @@
 """opcost_gym: the cost of perception as part of reinforcement learning.
 
 Public API: ``Pathway``, ``OpCostWrapper``, ``RandomGate`` (the observational-dropout baseline),
-``make`` and the registered ``OpCost-*`` ids. The
-Stable-Baselines3 agent lives in ``opcost_gym.sb3`` and is imported on first use, so importing this
-package does not import torch.
+``make`` and the registered ``OpCost-*`` ids. The Stable-Baselines3 agent lives in
+``opcost_gym.sb3`` and is imported on first use, so importing this package does not import torch.
+The experiment harness (run folders, training, evaluation, plots, sweeps) is ``opcost_gym.experiment``,
+which the ``opcost`` command line drives.
 """
 
 from __future__ import annotations
@@ -11,9 +12,8 @@ from __future__ import annotations
 import importlib
 
 from opcost_gym.envs import make, register_envs
-from opcost_gym.envs.random_gate import RandomGate
 from opcost_gym.pathways import Pathway
-from opcost_gym.wrapper import OpCostWrapper
+from opcost_gym.wrappers import OpCostWrapper, RandomGate
 
 __all__ = ["Pathway", "OpCostWrapper", "RandomGate", "make", "sb3"]
 __version__ = "0.1.0"

@@ -1,11 +1,20 @@
-"""The ``opcost`` command line: train, eval, plot, sweep and demo."""
+"""The ``opcost`` command line: train, eval, plot, sweep and demo, over ``opcost_gym.experiment``.
+
+``train`` and ``sweep`` take every ``TrainConfig`` field as an option (``--n-steps``,
+``--curriculum '[{"n_rooms": 2}]'``, ...), with the field's default and its docstring as help.
+Bad input (an option out of range, a missing or used run folder) ends with ``error: <message>`` and
+exit status 2; any other error keeps its traceback.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import json
 import time
+from enum import Enum
 from pathlib import Path
-from typing import Optional
+from typing import Any, Callable, Optional
 
 import typer
 
@@ -18,6 +27,13 @@ app = typer.Typer(
 
 DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 DEMO_LAMS = (0.0, 0.015)
+JSON_FIELDS = {"env_kwargs": dict, "curriculum": list}
+_OPTION_TYPES = {"str": str, "int": int, "float": float, "bool": bool, "float | None": Optional[float]}
+
+
+class Backend(str, Enum):
+    local = "local"
+    ray = "ray"
 
 
 def _fail(message: str) -> None:
@@ -25,39 +41,66 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
-def _guard(action):
-    """Runs ``action``; a bad input or run folder becomes a one-line error and exit status 2."""
-    from opcost_gym.training import RunError
+def _guard(action: Callable[[], Any], bad_input: tuple[type[Exception], ...] = ()):
+    """Runs ``action``; a ``RunError`` (or one of ``bad_input``) becomes a one-line error and exit 2."""
+    from opcost_gym.experiment import RunError
 
     try:
         return action()
-    except (ValueError, TypeError, RunError) as error:
+    except (RunError, *bad_input) as error:
         _fail(str(error))
 
 
-def _config(env_id: str, hp: list[str] = (), **options):
-    """A ``TrainConfig`` from the options, ``--env-kwargs`` JSON and ``--hp KEY=VALUE`` overrides."""
-    import dataclasses
+def _config_fields(exclude: tuple[str, ...]) -> list[dataclasses.Field]:
+    from opcost_gym.experiment import TrainConfig
 
-    from opcost_gym.training import TrainConfig
+    return [f for f in dataclasses.fields(TrainConfig) if f.name != "env_id" and f.name not in exclude]
 
-    env_kwargs = options.pop("env_kwargs")
-    try:
-        env_kwargs = json.loads(env_kwargs)
-    except ValueError:
-        env_kwargs = None
-    if not isinstance(env_kwargs, dict):
-        raise ValueError(f"--env-kwargs must be a JSON object, actual value: {options.get('env_kwargs', env_kwargs)!r}")
-    fields = {field.name for field in dataclasses.fields(TrainConfig)}
-    for item in hp:
-        key, sep, text = item.partition("=")
-        if not sep or key not in fields:
-            raise ValueError(f"--hp takes KEY=VALUE with KEY a TrainConfig field {sorted(fields)}, actual value: {item!r}")
-        try:
-            options[key] = json.loads(text)
-        except ValueError:
-            options[key] = text
-    return TrainConfig(**{"env_id": env_id, "env_kwargs": env_kwargs, **options})
+
+def _config_parameters(exclude: tuple[str, ...]) -> list[inspect.Parameter]:
+    """A keyword option per ``TrainConfig`` field, JSON for the dict and list fields."""
+    from opcost_gym.experiment.config import field_help
+
+    parameters = []
+    for f in _config_fields(exclude):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        annotation = str if f.name in JSON_FIELDS else _OPTION_TYPES[f.type]
+        if f.name in JSON_FIELDS:
+            default = json.dumps(default)
+        help_text = field_help()[f.name].replace("``", "'") + (" (JSON)" if f.name in JSON_FIELDS else "")
+        parameters.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation,
+                                            default=typer.Option(default, help=help_text)))
+    return parameters
+
+
+def with_config_options(*exclude: str):
+    """Gives a command every ``TrainConfig`` field but ``env_id`` and ``exclude`` as an option; the
+    command receives them in its ``**options``."""
+
+    def decorate(command):
+        signature = inspect.signature(command)
+        own = [p for p in signature.parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+        command.__signature__ = signature.replace(parameters=own + _config_parameters(exclude))
+        return command
+
+    return decorate
+
+
+def _config(env_id: str, **options):
+    """A ``TrainConfig`` from the command's options; ``ValueError`` for bad ones."""
+    from opcost_gym.experiment import TrainConfig
+
+    for name, kind in JSON_FIELDS.items():
+        if name in options:
+            text = options[name]
+            try:
+                options[name] = json.loads(text)
+            except ValueError:
+                options[name] = None
+            if not isinstance(options[name], kind):
+                flag = "--" + name.replace("_", "-")
+                raise ValueError(f"{flag} must be a JSON {'object' if kind is dict else 'list'}, actual value: {text!r}")
+    return TrainConfig(env_id=env_id, **options)
 
 
 def _print_eval(report: dict, run: Path) -> None:
@@ -70,39 +113,16 @@ def _print_eval(report: dict, run: Path) -> None:
     typer.echo(f"{run}: " + ", ".join(parts))
 
 
-# Options shared by train, sweep and demo.
-ALGO = typer.Option("opcost-ppo", help="opcost-ppo (two reward streams) or recurrent-ppo (one scalar reward)")
-STEPS = typer.Option(100_000, help="env steps to train")
-N_ENVS = typer.Option(8, help="parallel envs")
-BONUS_AFTER = typer.Option(None, help="success rate that switches lam on (default: on from the start)")
-K = typer.Option(2, help="cost of observing relative to predicting")
-ASYNC = typer.Option(False, "--asynchronous", help="observing takes k env ticks")
-COST_FORM = typer.Option("bonus", help="bonus or penalty")
-ENV_KWARGS = typer.Option("{}", help='env keywords as JSON, e.g. \'{"progress_reward": 0}\'')
-CHECKPOINT_EVERY = typer.Option(10_000, help="env steps between checkpoints")
-HP = typer.Option([], help="any other training setting, KEY=VALUE (n_steps, batch_size, learning_rate, hidden_size, ...)")
-
-
 @app.command()
+@with_config_options()
 def train(
     env_id: Optional[str] = typer.Argument(None, help="registered env id (not needed with --resume)"),
-    algo: str = ALGO,
-    lam: float = typer.Option(0.0, help="weight of the operation reward once the bonus is on"),
-    bonus_after: Optional[float] = BONUS_AFTER,
-    steps: int = STEPS,
-    seed: int = typer.Option(0),
-    n_envs: int = N_ENVS,
-    k: int = K,
-    asynchronous: bool = ASYNC,
-    cost_form: str = COST_FORM,
-    env_kwargs: str = ENV_KWARGS,
-    checkpoint_every: int = CHECKPOINT_EVERY,
-    hp: list[str] = HP,
     out: Optional[Path] = typer.Option(None, help="run folder (default: runs/ENV__ALGO__lamL__seedS__TIME)"),
     resume: Optional[Path] = typer.Option(None, help="continue this killed run from its last checkpoint"),
+    **options,
 ):
     """Train an agent into a run folder, with a progress bar and checkpoints."""
-    from opcost_gym.training import train as train_run
+    from opcost_gym.experiment import train as train_run
 
     if resume is not None:
         _guard(lambda: train_run(None, resume, resume=True))
@@ -110,10 +130,9 @@ def train(
         return
     if env_id is None:
         _fail("ENV_ID is needed unless --resume RUN is given")
-    config = _guard(lambda: _config(env_id, algo=algo, lam=lam, bonus_after=bonus_after, steps=steps, seed=seed,
-                                    n_envs=n_envs, k=k, asynchronous=asynchronous, cost_form=cost_form,
-                                    env_kwargs=env_kwargs, checkpoint_every=checkpoint_every, hp=hp))
-    out = out or Path("runs") / f"{env_id}__{algo}__lam{lam:g}__seed{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    config = _guard(lambda: _config(env_id, **options), bad_input=(ValueError, TypeError))
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = out or Path("runs") / f"{env_id}__{config.algo}__lam{config.lam:g}__seed{config.seed}__{stamp}"
     _guard(lambda: train_run(config, out))
     typer.echo(f"trained {out}")
 
@@ -121,12 +140,12 @@ def train(
 @app.command("eval")
 def eval_command(
     run: Path = typer.Argument(..., help="run folder"),
-    episodes: int = typer.Option(100),
+    episodes: int = typer.Option(100, min=1),
     seed: int = typer.Option(10_000, help="episode i is reset with seed + i"),
     deterministic: bool = typer.Option(False, "--deterministic", help="take each head's likeliest action instead of sampling"),
 ):
     """Evaluate a run into eval.json (95% intervals) and per-step traces."""
-    from opcost_gym.evaluation import evaluate
+    from opcost_gym.experiment import evaluate
 
     report = _guard(lambda: evaluate(run, episodes=episodes, seed=seed, deterministic=deterministic))
     _print_eval(report, run)
@@ -138,7 +157,7 @@ def plot(
     out: Optional[Path] = typer.Option(None, help="figure folder (default: RUN/figures of the first run)"),
 ):
     """Draw the paper's figures from run folders and their traces."""
-    from opcost_gym.plots import plot_runs
+    from opcost_gym.experiment import plot_runs
 
     written, notes = _guard(lambda: plot_runs(runs, out or runs[0] / "figures"))
     for note in notes:
@@ -148,48 +167,38 @@ def plot(
 
 
 @app.command()
+@with_config_options("lam")
 def sweep(
     env_id: str = typer.Argument(..., help="registered env id"),
     lam: list[float] = typer.Option(..., help="a lam to train; repeat for several"),
-    seeds: int = typer.Option(1, help="seeds per lam"),
-    algo: str = ALGO,
-    bonus_after: Optional[float] = BONUS_AFTER,
-    steps: int = STEPS,
-    n_envs: int = N_ENVS,
-    k: int = K,
-    asynchronous: bool = ASYNC,
-    cost_form: str = COST_FORM,
-    env_kwargs: str = ENV_KWARGS,
-    hp: list[str] = HP,
-    episodes: int = typer.Option(100, help="evaluation episodes per run"),
-    backend: str = typer.Option("local", help="local (processes sized to the cores) or ray"),
+    seeds: int = typer.Option(1, min=1, help="seeds per lam, from --seed on"),
+    episodes: int = typer.Option(100, min=1, help="evaluation episodes per run"),
+    backend: Backend = typer.Option(Backend.local, help="local (processes sized to the cores) or ray"),
     out: Path = typer.Option(Path("sweeps/latest"), help="sweep folder"),
+    **options,
 ):
     """Train and evaluate every lam and seed, then tabulate them (sweep.csv, sweep.md)."""
-    from opcost_gym.sweep import sweep as run_sweep
+    from opcost_gym.experiment import sweep as run_sweep
 
-    base = _guard(lambda: _config(env_id, algo=algo, bonus_after=bonus_after, steps=steps, n_envs=n_envs, k=k,
-                                  asynchronous=asynchronous, cost_form=cost_form, env_kwargs=env_kwargs, hp=hp))
-    _guard(lambda: run_sweep(base, lam, seeds, out, episodes=episodes, backend=backend))
+    base = _guard(lambda: _config(env_id, **options), bad_input=(ValueError, TypeError))
+    _guard(lambda: run_sweep(base, lam, seeds, out, episodes=episodes, backend=backend.value))
     typer.echo((out / "sweep.md").read_text())
     typer.echo(f"wrote {out / 'sweep.csv'} and {out / 'sweep.md'}")
 
 
 @app.command()
 def demo(
-    steps: int = typer.Option(120_000, help="env steps per run"),
-    episodes: int = typer.Option(50, help="evaluation episodes per run"),
+    steps: int = typer.Option(120_000, min=1, help="env steps per run"),
+    episodes: int = typer.Option(50, min=1, help="evaluation episodes per run"),
     out: Path = typer.Option(Path("runs/demo"), help="demo folder (replaced if it holds an earlier demo)"),
 ):
     """Train lam = 0 and lam = 0.015 on Dynamic-Obstacles side by side, evaluate them and plot."""
-    import dataclasses
     import shutil
 
-    from opcost_gym.plots import plot_runs
-    from opcost_gym.sweep import run_name
-    from opcost_gym.sweep import sweep as run_sweep
+    from opcost_gym.experiment import TrainConfig, plot_runs, run_name
+    from opcost_gym.experiment import sweep as run_sweep
 
-    base = _guard(lambda: _config(DEMO_ENV, steps=steps, bonus_after=0.8, n_envs=16, env_kwargs="{}"))
+    base = TrainConfig(DEMO_ENV, steps=steps, bonus_after=0.8, n_envs=16)
     runs = [out / run_name(dataclasses.replace(base, lam=lam)) for lam in DEMO_LAMS]
     demo_files = {run.name for run in runs} | {"figures", "sweep.csv", "sweep.md", "demo.json"}
     if out.is_dir() and {path.name for path in out.iterdir()} <= demo_files:

@@ -140,7 +140,7 @@ def test_prediction_loss_compares_the_predictor_with_the_encoding():
 def test_encoder_calls_equal_observed_rows_in_a_rollout(algo):
     model = algo(OpCostPolicy, make_vec_env("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", n_envs=4, seed=0),
                  policy_kwargs=dict(hidden_size=16), **SMALL)
-    model.learn(64, callback=[OpCostMetrics()] if algo is RecurrentPPO else None)
+    model.learn(64, callback=OpCostMetrics())
     observed_rows = int(model.rollout_buffer.observations["observed"].sum())
     assert 0 < observed_rows < 64
     assert model.policy.encoder_calls == observed_rows and model.policy.rows_seen == 64
@@ -245,7 +245,7 @@ def test_metrics_and_bonus_schedule_are_logged(tmp_path):
     model = OpCostPPO(OpCostPolicy, tick_vec_env(), policy_kwargs=dict(hidden_size=8), **SMALL)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     schedule = BonusSchedule(lam=0.7, after_success=None)
-    model.learn(64, callback=schedule)
+    model.learn(64, callback=[schedule, OpCostMetrics()])
     with open(tmp_path / "progress.csv") as f:
         rows = list(csv.DictReader(f))
     keys = set(rows[-1])
@@ -394,7 +394,7 @@ def test_metrics_logged_from_hand_fed_steps():
     policy = SimpleNamespace(encoder_calls=0, rows_seen=0)
     policy.reset_counters = lambda: policy.__dict__.update(encoder_calls=0, rows_seen=0)
     logger = RecordingLogger()
-    env = SimpleNamespace(env_method=lambda *args, **kwargs: [0.25])
+    env = SimpleNamespace(env_method=lambda *args, **kwargs: [0.25], get_attr=lambda *args, **kwargs: [0.25])
     metrics.model = SimpleNamespace(policy=policy, logger=logger, get_env=lambda: env)
     metrics._on_rollout_start()
     episode_a = {"prediction_rate": 0.5, "energy": 6.0}
@@ -496,3 +496,14 @@ def test_policy_needs_the_wrappers_multidiscrete_action_space():
     env = OpCostWrapper(TickEnv())
     with pytest.raises(ValueError, match="action_space must be an OpCostWrapper's MultiDiscrete"):
         OpCostPolicy(env.observation_space, gym.spaces.Discrete(6), lambda _: 1e-3)
+
+
+def test_lam_set_through_sb3_set_attr_is_reported_as_an_error():
+    env = make_vec_env(lambda: OpCostWrapper(TickEnv(terminate_at=7)), n_envs=2)
+    model = OpCostPPO(OpCostPolicy, env, policy_kwargs=dict(hidden_size=8), **SMALL)
+    env.set_attr("lam", 0.5)  # lands on the Monitor around each OpCostWrapper
+    assert env.env_method("get_wrapper_attr", "_lam") == [0.0, 0.0]
+    with pytest.raises(ValueError, match=r"report lam=0.5 but apply lam=0.0: .*env_method\('set_lam', value\)"):
+        model.learn(16, callback=OpCostMetrics())
+    env.env_method("set_lam", 0.5)
+    model.learn(16, callback=OpCostMetrics())

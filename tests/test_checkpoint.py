@@ -11,7 +11,8 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from opcost_gym import OpCostWrapper
-from opcost_gym.checkpoint import Checkpoint, restore
+from opcost_gym.experiment.checkpoint import Checkpoint, restore
+from opcost_gym.experiment.run_folder import RunFolder
 from opcost_gym.sb3 import BonusSchedule, StopWhenSolved
 from tests.envs import TickEnv
 
@@ -37,11 +38,11 @@ def fake_model(steps: int):
 
 def checkpoint_at(tmp_path, monkeypatch, envs, steps=40, state=None) -> Checkpoint:
     clock = iter(range(100, 200, 3))  # each reading 3 s after the last
-    monkeypatch.setattr("opcost_gym.checkpoint.time.perf_counter", lambda: next(clock))
+    monkeypatch.setattr("opcost_gym.experiment.checkpoint.time.perf_counter", lambda: next(clock))
     schedule = BonusSchedule(lam=0.5, window=3)
     schedule.switched_at = 24
     schedule.outcomes.extend([1.0, 0.0])
-    checkpoint = Checkpoint(tmp_path, every=10, state={"stage": 1, "train_seconds": 5.0, **(state or {})},
+    checkpoint = Checkpoint(RunFolder(tmp_path), every=10, state={"stage": 1, "train_seconds": 5.0, **(state or {})},
                             schedule=schedule)
     checkpoint.model = fake_model(steps)
     checkpoint.envs = envs
@@ -91,7 +92,7 @@ def test_restore_puts_back_episodes_in_progress_and_the_generators(tmp_path, mon
 
     fresh = tick_envs()
     fresh.reset()
-    assert restore(tmp_path, fresh)
+    assert restore(RunFolder(tmp_path), fresh)
     th.testing.assert_close(th.rand(3), expected[0])
     np.testing.assert_array_equal(np.random.rand(3), expected[1])
     assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [3, 3]
@@ -106,7 +107,7 @@ def test_restore_without_env_states_keeps_the_envs(tmp_path, monkeypatch):
     checkpoint.save(with_envs=False)
     fresh = tick_envs()
     fresh.reset()
-    assert not restore(tmp_path, fresh)
+    assert not restore(RunFolder(tmp_path), fresh)
     assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [0, 0]
 
 
@@ -118,7 +119,7 @@ def test_restore_refuses_env_states_of_another_count(tmp_path, monkeypatch, n_en
     checkpoint_at(tmp_path, monkeypatch, envs).save()
     other = make_vec_env(lambda: OpCostWrapper(TickEnv()), n_envs=n_envs, seed=0)
     other.reset()
-    assert not restore(tmp_path, other)
+    assert not restore(RunFolder(tmp_path), other)
 
 
 def test_envs_that_lose_their_state_when_pickled_start_new_episodes(tmp_path, monkeypatch):
@@ -130,5 +131,5 @@ def test_envs_that_lose_their_state_when_pickled_start_new_episodes(tmp_path, mo
         assert pickle.load(file)["envs"] is not None  # they pickle, but the copies cannot go on
     fresh = tick_envs(ForgetfulTickEnv)
     fresh.reset()
-    assert not restore(tmp_path, fresh)
+    assert not restore(RunFolder(tmp_path), fresh)
     assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [0, 0]

@@ -8,15 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
+import typer
 from typer.testing import CliRunner
 
 from opcost_gym.cli import DEMO_LAMS, app
 from opcost_gym.sb3 import OpCostPPO
-from opcost_gym.evaluation import evaluate
-from opcost_gym.training import TrainConfig, make_env
+from opcost_gym.experiment import TrainConfig, evaluate, make_env
+from opcost_gym.experiment.config import field_help
 
 ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
-TINY = ["--n-envs", "2", "--hp", "n_steps=16", "--hp", "hidden_size=16", "--hp", "batch_size=32"]
+TINY = ["--n-envs", "2", "--n-steps", "16", "--hidden-size", "16", "--batch-size", "32"]
 runner = CliRunner()
 
 
@@ -132,7 +133,7 @@ def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
 
 # the bonus switches on once a window of episodes has ended and ramps over 1000 steps, so a resume that
 # lost when it switched on, or the episodes of its window, trains on another lam
-BONUS = ["--lam", 0.5, "--bonus-after", 0, "--hp", "bonus_ramp=1000"]
+BONUS = ["--lam", 0.5, "--bonus-after", 0, "--bonus-ramp", 1000]
 
 
 def parameters_at_updates(monkeypatch) -> list[dict]:
@@ -150,7 +151,7 @@ def parameters_at_updates(monkeypatch) -> list[dict]:
 
 @pytest.mark.parametrize("window", [2, 12])  # on this machine the bonus came on at step 8 and 130
 def test_a_resumed_run_makes_the_updates_of_an_uninterrupted_one(tmp_path, monkeypatch, window):
-    args = [ENV, "--steps", 160, "--checkpoint-every", 64, *TINY, *BONUS, "--hp", f"bonus_window={window}"]
+    args = [ENV, "--steps", 160, "--checkpoint-every", 64, *TINY, *BONUS, "--bonus-window", window]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     assert invoke("train", *args, "--out", whole).exit_code == 0
     with monkeypatch.context() as patch:
@@ -175,7 +176,7 @@ def test_a_resumed_run_makes_the_updates_of_an_uninterrupted_one(tmp_path, monke
     assert resumed_summary["bonus_switched_at"] == whole_summary["bonus_switched_at"] is not None
 
 
-CURRICULUM = ["--hp", 'curriculum=[{"size": 5}]', "--hp", "bonus_window=1"]
+CURRICULUM = ["--curriculum", '[{"size": 5}]', "--bonus-window", 1]
 
 
 def test_curriculum_stage_then_final_env_survives_a_kill(tmp_path, monkeypatch):
@@ -184,7 +185,7 @@ def test_curriculum_stage_then_final_env_survives_a_kill(tmp_path, monkeypatch):
     with monkeypatch.context() as patch:
         kill_at_update(patch, 3)
         result = invoke("train", ENV, "--steps", 160, "--checkpoint-every", 32, *TINY, *CURRICULUM,
-                        "--hp", "curriculum_after=0", "--out", run)
+                        "--curriculum-after", 0, "--out", run)
     assert result.exit_code != 0
     state = json.loads((run / "checkpoints/state.json").read_text())
     assert state["stage"] == 1 and len(state["stages_passed_at"]) == 1 and 0 < state["stages_passed_at"][0] < 64
@@ -202,7 +203,7 @@ def test_curriculum_stage_then_final_env_survives_a_kill(tmp_path, monkeypatch):
 
 def test_curriculum_never_solved_stays_in_its_stage(tmp_path):
     run = tmp_path / "stuck"
-    result = invoke("train", ENV, "--steps", 64, *TINY, *CURRICULUM, "--hp", "curriculum_after=1", "--out", run)
+    result = invoke("train", ENV, "--steps", 64, *TINY, *CURRICULUM, "--curriculum-after", 1, "--out", run)
     assert result.exit_code == 0, result.output
     summary = json.loads((run / "run.json").read_text())
     assert summary["stages_passed_at"] == [] and summary["final_stage_reached"] is False
@@ -221,25 +222,28 @@ def test_curriculum_stages_override_the_env_kwargs():
 @pytest.mark.parametrize(
     "args, message",
     [
-        (("train", ENV, "--hp", "curriculum={}"), "curriculum must be a list of env_kwargs dicts"),
-        (("train", ENV, "--algo", "recurrent-ppo", "--hp", "prediction_coef=1"), "prediction_coef needs algo='opcost-ppo'"),
-        (("train", ENV, "--hp", "curriculum_after=2"), "curriculum_after must be a success rate in [0, 1]"),
+        (("train", ENV, "--curriculum", "{}"), "--curriculum must be a JSON list, actual value: '{}'"),
+        (("train", ENV, "--curriculum", "[1]"), "curriculum must be a list of env_kwargs dicts"),
+        (("train", ENV, "--algo", "recurrent-ppo", "--prediction-coef", 1), "prediction_coef needs algo='opcost-ppo'"),
+        (("train", ENV, "--curriculum-after", 2), "curriculum_after must be a success rate in [0, 1]"),
         (("train", "Nope-v0"), "unknown env id 'Nope-v0'"),
         (("train", ENV, "--steps", 0), "steps must be an integer >= 1"),
         (("train", ENV, "--lam", -1), "lam must be a finite number >= 0"),
         (("train", ENV, "--bonus-after", 2), "bonus_after must be a success rate in [0, 1]"),
-        (("train", ENV, "--hp", "colour=red"), "--hp takes KEY=VALUE"),
-        (("train", ENV, "--env-kwargs", "[1]"), "--env-kwargs must be a JSON object"),
+        (("train", ENV, "--env-kwargs", "[1]"), "--env-kwargs must be a JSON object, actual value: '[1]'"),
+        (("train", ENV, "--env-kwargs", "{size: 5}"), "--env-kwargs must be a JSON object, actual value: '{size: 5}'"),
         (("train",), "ENV_ID is needed"),
         (("eval", "no/such/run"), "no/such/run is not a run folder"),
         (("plot", "no/such/run"), "no/such/run is not a run folder"),
-        (("sweep", ENV, "--lam", 0.1, "--backend", "slurm"), "backend must be one of"),
+        (("sweep", ENV, "--lam", 0.1, "--backend", "slurm"), "'slurm' is not one of 'local', 'ray'"),
+        (("eval", "no/such/run", "--episodes", 0), "greater than or equal to 1"),
     ],
 )
 def test_bad_input_exits_2_with_a_message(args, message):
     result = invoke(*args)
     assert result.exit_code == 2
-    assert message in result.output and "Traceback" not in result.output
+    text = " ".join(result.output.replace("│", " ").split())  # click's usage errors come in a box
+    assert message in text and "Traceback" not in result.output
     assert not Path("no").exists()  # nothing was written for a missing run
 
 
@@ -307,7 +311,7 @@ def test_demo_trains_evaluates_and_plots(tmp_path):
 
 
 def test_wilson_interval_for_the_success_rate():
-    from opcost_gym.evaluation import summarize
+    from opcost_gym.experiment.evaluation import summarize
 
     episodes = [{"success": s, "return_ext": 1.0, "prediction_rate": 0.5, "energy": 3.0, "ticks": 2, "steps": 2,
                  "op_counts": {"observe": 1, "predict": 1}} for s in [1.0] * 9 + [0.0]]
@@ -356,3 +360,37 @@ def test_train_config_takes_the_edges_of_its_ranges():
 def test_evaluate_needs_an_episode(trained_run):
     with pytest.raises(ValueError, match="episodes must be an integer >= 1, actual value: 0"):
         evaluate(trained_run, episodes=0)
+
+
+def test_every_config_field_is_an_option_of_train_and_sweep():
+    commands = typer.main.get_command(app).commands
+    options = {name: {param.name: param for param in commands[name].params} for name in ("train", "sweep")}
+    for name, doc in field_help().items():
+        if name == "env_id":
+            continue
+        assert doc, f"{name} has no docstring"
+        assert options["train"][name].help.startswith(doc.replace("``", "'")), name
+        if name != "lam":  # a sweep takes a list of lams
+            assert options["sweep"][name].default == options["train"][name].default, name
+    assert options["sweep"]["lam"].multiple
+
+
+def test_options_reach_the_config(tmp_path):
+    run = tmp_path / "run"
+    result = invoke("train", ENV, "--steps", 32, *TINY, "--gate-ent-coef", 0.07, "--asynchronous", "--k", 3,
+                    "--update-rule", "fused", "--env-kwargs", '{"n_obstacles": 2}', "--random-gate", 0.5, "--out", run)
+    assert result.exit_code == 0, result.output
+    config = json.loads((run / "config.json").read_text())["config"]
+    assert config == {**TrainConfig(ENV).to_json(), "steps": 32, "n_envs": 2, "n_steps": 16, "hidden_size": 16,
+                      "batch_size": 32, "gate_ent_coef": 0.07, "asynchronous": True, "k": 3, "update_rule": "fused",
+                      "env_kwargs": {"n_obstacles": 2}, "random_gate": 0.5}
+
+
+def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
+    def broken(*args, **kwargs):
+        raise ValueError("a bug deep in training")
+
+    monkeypatch.setattr("opcost_gym.experiment.train", broken)
+    result = invoke("train", ENV, "--out", tmp_path / "run")
+    assert result.exit_code == 1 and isinstance(result.exception, ValueError)
+    assert "error:" not in result.output

@@ -6,7 +6,7 @@ import pytest
 from stable_baselines3.common.env_util import make_vec_env
 
 import opcost_gym
-from opcost_gym.evaluation import episode_steps
+from opcost_gym.experiment import episode_steps
 from opcost_gym.sb3 import BonusSchedule, OpCostPolicy, OpCostPPO
 
 

@@ -388,3 +388,11 @@ def test_spaces_that_are_not_gymnasiums_are_refused():
     env.action_space = "left or right"
     with pytest.raises(TypeError, match="^env.action_space must be a gymnasium Space, actual value: 'left or right'"):
         OpCostWrapper(env)
+
+
+def test_cost_form_is_fixed_at_construction():
+    env = tick_env(cost_form="penalty")
+    with pytest.raises(AttributeError, match="cost_form is fixed at construction \\(it is 'penalty'\\)"):
+        env.cost_form = "bonus"
+    _, _, _, _, info = env.step([PREDICT, 0])
+    assert env.cost_form == "penalty" and info["reward_ops"] == -0.5

@@ -22,10 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from opcost_gym.evaluation import EVAL_FILE, evaluate  # noqa: E402
-from opcost_gym.plots import learning_curves, plot_runs  # noqa: E402
-from opcost_gym.sweep import run_jobs  # noqa: E402
-from opcost_gym.training import MODEL_FILE, RUN_FILE, TrainConfig  # noqa: E402
+from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, learning_curves, plot_runs, run_jobs  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 RESULTS_MD = Path(__file__).resolve().parents[1] / "RESULTS.md"
@@ -70,14 +67,14 @@ def run_experiments(env_slug: str, experiments: list[Experiment], episodes: int)
     ``episodes`` episodes with fixed seeds, writes their figures, merges their rows into the env's
     ``rows.json`` (earlier experiments stay), and rebuilds ``RESULTS.md``. Returns all the env's rows."""
     folder = RESULTS / env_slug
-    pending = {folder / e.name: e.config for e in experiments if not (folder / e.name / MODEL_FILE).is_file()}
+    pending = {folder / e.name: e.config for e in experiments if not RunFolder(folder / e.name).model_file.is_file()}
     if pending:
         run_jobs(pending, episodes=episodes, eval_seed=EVAL_SEED, workers=2)
     rows_file = folder / "rows.json"
     rows = {row["run"]: row for row in json.loads(rows_file.read_text())} if rows_file.is_file() else {}
     for experiment in experiments:
         run = folder / experiment.name
-        if run not in pending and not (run / EVAL_FILE).is_file():
+        if run not in pending and not RunFolder(run).eval_file.is_file():
             evaluate(run, episodes=episodes, seed=EVAL_SEED)
         plot_runs([run], run / "figures")
         row = result_row(run, experiment)
@@ -98,8 +95,8 @@ def run_experiments(env_slug: str, experiments: list[Experiment], episodes: int)
 
 
 def result_row(run: Path, experiment: Experiment) -> dict:
-    report = json.loads((run / EVAL_FILE).read_text())
-    summary = json.loads((run / RUN_FILE).read_text())
+    report = RunFolder(run).read_eval()
+    summary = RunFolder(run).read_summary()
     config = experiment.config
     observe_energy = float(config.k)  # the default observe pathway's energy
     saved = [1 - e["energy"] / (observe_energy * e["steps"]) for e in report["per_episode"]]

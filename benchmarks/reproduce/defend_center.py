@@ -14,8 +14,7 @@ import argparse
 import numpy as np
 
 from _common import lam_experiments, run_experiments, write_analysis
-from opcost_gym.evaluation import FRAMES_FILE, read_traces
-from opcost_gym.training import TrainConfig
+from opcost_gym.experiment import RunFolder, TrainConfig, read_traces
 
 ENV_ID = "OpCost-Vizdoom-DefendCenter-v0"
 PAPER = "Fig. 3.7/3.8: prediction rate above 60% (73.8% over 4 episodes)"
@@ -27,7 +26,7 @@ def frame_analysis(run) -> dict:
     kills = {}
     for row in rows:
         kills[row["episode"]] = kills.get(row["episode"], 0.0) + max(row["reward_ext"], 0.0)
-    data = np.load(run / FRAMES_FILE)
+    data = np.load(RunFolder(run).frames_file)
     frames, observed = data["frames"].astype(float), data["observed"].astype(bool)
     analysis = {"kills_per_episode": float(np.mean(list(kills.values()))),
                 "frames_observed": int(observed.sum()), "frames_predicted": int((~observed).sum())}

@@ -23,8 +23,7 @@ import dataclasses
 import numpy as np
 
 from _common import Experiment, lam_experiments, run_experiments, write_analysis
-from opcost_gym.evaluation import prediction_rate_by, read_traces
-from opcost_gym.training import TrainConfig
+from opcost_gym.experiment import TrainConfig, prediction_rate_by, read_traces
 
 ENV_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 PAPER = "Fig. 3.3: about half the observations replaced by predictions, goal still reached"

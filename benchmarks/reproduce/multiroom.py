@@ -29,8 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 from _common import lam_experiments, run_experiments, write_analysis
-from opcost_gym.evaluation import prediction_rate_by, read_traces
-from opcost_gym.training import TrainConfig
+from opcost_gym.experiment import TrainConfig, prediction_rate_by, read_traces
 
 PAPER = "Fig. 3.5/3.6: goal reached; predicts inside rooms, observes at doors"
 

@@ -6,7 +6,7 @@ import inspect
 
 import gymnasium as gym
 
-from opcost_gym.wrapper import OpCostWrapper
+from opcost_gym.wrappers import OpCostWrapper
 
 __all__ = ["register_envs", "make", "OPCOST_IDS"]
 

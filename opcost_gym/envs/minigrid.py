@@ -14,9 +14,9 @@ import gymnasium as gym
 from gymnasium import spaces
 from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 
-from opcost_gym.wrapper import OpCostWrapper
+from opcost_gym.wrappers import OpCostWrapper
 
-__all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room", "goal_distance", "obstacle_distance", "door_distance", "at_door"]
+__all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room", "goal_distance"]
 
 
 class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -115,27 +115,3 @@ def multi_room(
         render_mode=render_mode,
     )
     return OpCostWrapper(MiniGridAdapter(env), **wrapper_kwargs)
-
-
-def obstacle_distance(env: gym.Env) -> int:
-    """Manhattan distance from the agent to the nearest obstacle of a Dynamic-Obstacles env."""
-    x, y = env.unwrapped.agent_pos
-    positions = (obstacle.cur_pos for obstacle in env.unwrapped.obstacles)
-    return min(abs(int(x) - int(ox)) + abs(int(y) - int(oy)) for ox, oy in positions)
-
-
-def door_distance(env: gym.Env) -> int:
-    """Manhattan distance from the agent to the nearest door of a MultiRoom env."""
-    grid = env.unwrapped.grid
-    x, y = (int(v) for v in env.unwrapped.agent_pos)
-    doors = [(i % grid.width, i // grid.width) for i, cell in enumerate(grid.grid) if cell is not None and cell.type == "door"]
-    return min(abs(x - dx) + abs(y - dy) for dx, dy in doors)
-
-
-def at_door(env: gym.Env) -> bool:
-    """Whether the agent of a MultiRoom env stands on or faces a door cell."""
-    unwrapped = env.unwrapped
-    here = unwrapped.grid.get(*unwrapped.agent_pos)
-    ahead = unwrapped.grid.get(*unwrapped.front_pos)
-    return any(cell is not None and cell.type == "door" for cell in (here, ahead))
-

@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from opcost_gym.wrapper import OpCostWrapper
+from opcost_gym.wrappers import OpCostWrapper
 
 __all__ = ["DownscaleScreen", "defend_center"]
 

@@ -67,10 +67,22 @@ class OpCostMetrics(BaseCallback):
             self.logger.record("opcost/episode_prediction_rate", float(np.mean(self.episode_prediction_rates)))
             self.logger.record("opcost/energy_per_episode", float(np.mean(self.episode_energies)))
             self.logger.record("opcost/episode_return_ext", float(np.mean(self.episode_returns)))
-        self.logger.record("opcost/lam", float(self.training_env.env_method("get_wrapper_attr", "lam", indices=[0])[0]))
+        self.logger.record("opcost/lam", wrapper_lam(self.training_env))
         policy = self.model.policy
         if getattr(policy, "rows_seen", 0):
             self.logger.record("opcost/encoder_calls_per_step", policy.encoder_calls / policy.rows_seen)
+
+
+def wrapper_lam(env) -> float:
+    """The ``lam`` that the first env's ``OpCostWrapper`` applies. Raises ``ValueError`` where an outer
+    wrapper holds another ``lam``, as SB3's ``VecEnv.set_attr("lam", x)`` leaves one on the
+    ``Monitor`` without changing the rewards."""
+    applied = env.env_method("get_wrapper_attr", "_lam", indices=[0])[0]
+    reported = env.get_attr("lam", indices=[0])[0]
+    if reported != applied:
+        raise ValueError(f"the envs report lam={reported!r} but apply lam={applied!r}: VecEnv.set_attr sets an "
+                         f"outer wrapper's attribute; set lam with env_method('set_lam', value)")
+    return float(applied)
 
 
 def _record_outcomes(outcomes: deque[float], rollout_locals: dict, metric: str) -> None:

@@ -1,9 +1,8 @@
 """The observe/predict recurrent policy.
 
-* ``PerceptionEncoder``: ``phi``, one encoder per observation key (grid CNN, pixel CNN, MLP), fused
-  into the latent ``z = tanh(W [features])``.
 * ``OpCostPolicy``: encoder, predictor cell, gate and actor heads and two critics, usable as
-  ``RecurrentPPO(OpCostPolicy, env)`` with stock sb3-contrib.
+  ``RecurrentPPO(OpCostPolicy, env)`` with stock sb3-contrib; its layers are in ``torch_layers``.
+* ``RolloutStep`` and ``StreamOutputs``: what the two-stream algorithm reads from it.
 """
 
 from __future__ import annotations
@@ -11,103 +10,32 @@ from __future__ import annotations
 from types import SimpleNamespace
 from typing import Any, NamedTuple
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.distributions import MultiCategoricalDistribution
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space_channels_first, preprocess_obs
+from stable_baselines3.common.preprocessing import preprocess_obs
 from torch import nn
 
-from opcost_gym.wrapper import RESERVED_KEYS
+from opcost_gym.sb3.torch_layers import PerceptionEncoder, mlp
+from opcost_gym.wrappers import RESERVED_KEYS
 
-__all__ = ["OpCostPolicy", "PerceptionEncoder", "UPDATE_RULES", "StreamOutputs"]
+__all__ = ["OpCostPolicy", "UPDATE_RULES", "RolloutStep", "StreamOutputs"]
 
 UPDATE_RULES = ("replace", "fused")
-GRID_MAX_SIDE = 16  # images no larger than this a side are symbolic grids (MiniGrid), not pixels
 
 
-def grid_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
-    """The MiniGrid encoder: three 2x2 convolutions and a max-pool, on raw object/colour/state ids."""
-    net = nn.Sequential(
-        nn.Conv2d(channels, 16, 2), nn.ReLU(), nn.MaxPool2d(2),
-        nn.Conv2d(16, 32, 2), nn.ReLU(),
-        nn.Conv2d(32, 64, 2), nn.ReLU(),
-        nn.Flatten(),
-    )
-    with th.no_grad():
-        size = net(th.zeros(1, channels, height, width)).shape[1]
-    return net, size
+class RolloutStep(NamedTuple):
+    """What one rollout step of the policy gives the two-stream algorithm."""
 
-
-def nature_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
-    """The Nature-DQN encoder for pixels scaled to [0, 1]."""
-    net = nn.Sequential(
-        nn.Conv2d(channels, 32, 8, stride=4), nn.ReLU(),
-        nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
-        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
-        nn.Flatten(),
-    )
-    with th.no_grad():
-        size = net(th.zeros(1, channels, height, width)).shape[1]
-    return net, size
-
-
-class _ImageInput(nn.Module):
-    """An image (channels last, or first where SB3's ``VecTransposeImage`` moved them) to the CNN's
-    channels-first float input."""
-
-    def __init__(self, cnn: nn.Module, scale: float, channels_last: bool):
-        super().__init__()
-        self.cnn = cnn
-        self.scale = scale
-        self.channels_last = channels_last
-
-    def forward(self, image: th.Tensor) -> th.Tensor:
-        image = image.float() * self.scale
-        return self.cnn(image.permute(0, 3, 1, 2) if self.channels_last else image)
-
-
-class PerceptionEncoder(nn.Module):
-    """``phi``: encodes the perception keys of an observation into a latent of size ``latent_dim``.
-
-    Each key gets an encoder chosen from its space: a 3-D ``Box`` no larger than 16 a side is a
-    MiniGrid grid (``grid_cnn`` on raw ids), a larger one is pixels (``nature_cnn`` on values / 255),
-    anything else is flattened (Discrete and MultiDiscrete one-hot) through a 64-unit MLP.
-    """
-
-    def __init__(self, observation_space: spaces.Dict, keys: list[str], latent_dim: int):
-        super().__init__()
-        self.observation_space = observation_space
-        self.keys = keys
-        encoders, total = {}, 0
-        for key in keys:
-            space = observation_space[key]
-            if isinstance(space, spaces.Box) and len(space.shape) == 3:
-                channels_last = not is_image_space_channels_first(space)
-                height, width, channels = space.shape if channels_last else np.roll(space.shape, -1)
-                pixels = max(height, width) > GRID_MAX_SIDE
-                cnn, size = (nature_cnn if pixels else grid_cnn)(channels, height, width)
-                encoders[key] = _ImageInput(cnn, 1.0 / 255.0 if pixels else 1.0, channels_last)
-            else:
-                size = 64
-                encoders[key] = nn.Sequential(nn.Linear(spaces.flatdim(space), size), nn.Tanh())
-            total += size
-        self.encoders = nn.ModuleDict(encoders)
-        self.fuse = nn.Sequential(nn.Linear(total, latent_dim), nn.Tanh())
-
-    def forward(self, obs: dict[str, th.Tensor], preprocessed: bool = False) -> th.Tensor:
-        """Encodes raw observations, or ones SB3's ``preprocess_obs`` already one-hot encoded (with
-        images left unscaled) where ``preprocessed``."""
-        features = []
-        for key in self.keys:
-            value = obs[key]
-            if not isinstance(self.encoders[key], _ImageInput):
-                value = (value if preprocessed else preprocess_obs(value, self.observation_space[key])).flatten(1)
-            features.append(self.encoders[key](value))
-        return self.fuse(th.cat(features, dim=1))
+    actions: th.Tensor
+    gate_values: th.Tensor
+    ext_values: th.Tensor
+    gate_log_prob: th.Tensor
+    actor_log_prob: th.Tensor
+    hidden: th.Tensor
 
 
 class StreamOutputs(NamedTuple):
@@ -120,20 +48,6 @@ class StreamOutputs(NamedTuple):
     gate_entropy: th.Tensor
     actor_entropy: th.Tensor
     prediction_loss: th.Tensor
-
-
-def _mlp(in_dim: int, hidden: list[int], out_dim: int, out_gain: float) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for size in hidden:
-        linear = nn.Linear(in_dim, size)
-        nn.init.orthogonal_(linear.weight, gain=np.sqrt(2))
-        nn.init.zeros_(linear.bias)
-        layers += [linear, nn.Tanh()]
-        in_dim = size
-    head = nn.Linear(in_dim, out_dim)
-    nn.init.orthogonal_(head.weight, gain=out_gain)
-    nn.init.zeros_(head.bias)
-    return nn.Sequential(*layers, head)
 
 
 class OpCostPolicy(RecurrentActorCriticPolicy):
@@ -217,10 +131,10 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.action_dim = spaces.flatdim(observation_space["prev_action"])
         fused_input = hidden_size if update_rule == "fused" else 0
         self.predictor = nn.GRUCell(fused_input + self.action_dim + n_pathways, hidden_size)
-        self.gate_net = _mlp(hidden_size, self.net_arch, n_pathways, 0.01)
-        self.actor_net = _mlp(hidden_size, self.net_arch, int(action_space.nvec[1:].sum()), 0.01)
-        self.value_net = _mlp(hidden_size, self.net_arch, 1, 1.0)
-        self.ext_value_net = _mlp(hidden_size, self.net_arch, 1, 1.0)
+        self.gate_net = mlp(hidden_size, self.net_arch, n_pathways, 0.01)
+        self.actor_net = mlp(hidden_size, self.net_arch, int(action_space.nvec[1:].sum()), 0.01)
+        self.value_net = mlp(hidden_size, self.net_arch, 1, 1.0)
+        self.ext_value_net = mlp(hidden_size, self.net_arch, 1, 1.0)
         self.action_dist = MultiCategoricalDistribution(list(action_space.nvec))
         self.reset_counters()
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
@@ -351,19 +265,19 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         latent, _, _ = self.unroll(obs, hidden, episode_starts)
         return self.value_net(latent).flatten(), self.ext_value_net(latent).flatten()
 
-    def forward_streams(self, obs, hidden: th.Tensor, episode_starts: th.Tensor):
+    def forward_streams(self, obs, hidden: th.Tensor, episode_starts: th.Tensor) -> RolloutStep:
         """One rollout step: actions, both streams' values and log-probabilities, the new hidden state."""
         latent, new_hidden, _ = self.unroll(obs, hidden, episode_starts, count=True)
         distribution = self._distribution(latent)
         actions = distribution.get_actions()
         gate_log_prob, actor_log_prob = self._split_log_prob(distribution, actions)
-        return (
-            actions,
-            self.value_net(latent).flatten(),
-            self.ext_value_net(latent).flatten(),
-            gate_log_prob,
-            actor_log_prob,
-            new_hidden,
+        return RolloutStep(
+            actions=actions,
+            gate_values=self.value_net(latent).flatten(),
+            ext_values=self.ext_value_net(latent).flatten(),
+            gate_log_prob=gate_log_prob,
+            actor_log_prob=actor_log_prob,
+            hidden=new_hidden,
         )
 
     def evaluate_streams(self, obs, actions: th.Tensor, hidden: th.Tensor, episode_starts: th.Tensor) -> StreamOutputs:

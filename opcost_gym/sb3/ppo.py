@@ -19,7 +19,6 @@ from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.utils import obs_as_tensor
 
-from opcost_gym.sb3.callbacks import OpCostMetrics
 from opcost_gym.sb3.policy import OpCostPolicy, StreamOutputs
 
 __all__ = ["OpCostPPO", "TwoStreamRolloutBuffer", "gae", "clipped_surrogate", "two_stream_loss"]
@@ -197,13 +196,14 @@ class OpCostPPO(RecurrentPPO):
     ``gate_ent_coef`` the gate's (at 0.05 by default: with less, the gate settles on observing
     before a bonus can move it). ``prediction_coef`` weighs the optional latent-prediction loss
     (replace rule only; off by default, as the paper trains the predictor through return only).
-    ``OpCostMetrics`` is always among the callbacks. Other arguments are ``RecurrentPPO``'s.
+    Other arguments are ``RecurrentPPO``'s; pass ``OpCostMetrics()`` to ``learn`` to log the
+    ``opcost/`` metrics, as for any SB3 algorithm.
 
     Example:
         >>> import opcost_gym
-        >>> from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
+        >>> from opcost_gym.sb3 import OpCostMetrics, OpCostPolicy, OpCostPPO
         >>> model = OpCostPPO(OpCostPolicy, "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", n_steps=16, batch_size=16)
-        >>> model = model.learn(32)
+        >>> model = model.learn(32, callback=OpCostMetrics())
     """
 
     def __init__(self, policy, env, *args, gate_ent_coef: float = 0.05, prediction_coef: float = 0.0, **kwargs):
@@ -233,10 +233,6 @@ class OpCostPPO(RecurrentPPO):
             n_envs=self.n_envs,
         )
 
-    def learn(self, total_timesteps: int, callback=None, **kwargs):
-        extra = callback if isinstance(callback, list) else [] if callback is None else [callback]
-        return super().learn(total_timesteps, callback=[OpCostMetrics(), *extra], **kwargs)
-
     def collect_rollouts(self, env, callback, rollout_buffer: TwoStreamRolloutBuffer, n_rollout_steps: int) -> bool:
         self.policy.set_training_mode(False)
         rollout_buffer.reset()
@@ -246,10 +242,9 @@ class OpCostPPO(RecurrentPPO):
             with th.no_grad():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)
                 episode_starts = th.tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
-                actions, gate_values, ext_values, gate_log_prob, actor_log_prob, hidden = self.policy.forward_streams(
-                    obs_tensor, hidden, episode_starts
-                )
-            actions = actions.cpu().numpy()
+                step = self.policy.forward_streams(obs_tensor, hidden, episode_starts)
+            hidden = step.hidden
+            actions = step.actions.cpu().numpy()
             new_obs, rewards, dones, infos = env.step(actions)
             self.num_timesteps += env.num_envs
             callback.update_locals(locals())
@@ -271,13 +266,13 @@ class OpCostPPO(RecurrentPPO):
                 actions,
                 rewards,
                 self._last_episode_starts,
-                gate_values,
-                gate_log_prob + actor_log_prob,
+                step.gate_values,
+                step.gate_log_prob + step.actor_log_prob,
                 lstm_states=self._last_lstm_states,
                 ext_reward=ext_rewards,
-                ext_value=ext_values,
-                gate_log_prob=gate_log_prob,
-                actor_log_prob=actor_log_prob,
+                ext_value=step.ext_values,
+                gate_log_prob=step.gate_log_prob,
+                actor_log_prob=step.actor_log_prob,
             )
             self._last_obs = new_obs
             self._last_episode_starts = dones

@@ -1,8 +1,9 @@
-"""The cost-augmented MDP for any Gymnasium env.
+"""The cost-augmented MDP for any Gymnasium env, and a baseline gate.
 
 * ``OpCostWrapper``: joins a choice of perception pathway to the env's action, charges its time cost
   in env ticks and its energy cost as reward, and masks the observation when the pathway does not
   observe.
+* ``RandomGate``: the observational-dropout baseline, a gate that observes with a fixed probability.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from gymnasium.wrappers.utils import create_zero_array
 
 from opcost_gym.pathways import Pathway, default_pathways, ops_rewards
 
-__all__ = ["OpCostWrapper", "MASKED_OBS", "RESERVED_KEYS"]
+__all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "RESERVED_KEYS"]
 
 MASKED_OBS = ("zeros", "last")
 RESERVED_KEYS = ("observed", "op", "prev_action")
@@ -57,7 +58,9 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         k: The observe pathway's cost relative to predicting.
         asynchronous: Whether observing takes ``k`` ticks in the default pathways.
         lam: Weight of ``reward_ops`` in the reward; settable at run time (``set_lam`` through
-            ``env_method``, or ``set_attr("lam", ...)`` on a Gymnasium vector env).
+            ``env_method``, or ``set_attr("lam", ...)`` on a Gymnasium vector env; SB3's
+            ``VecEnv.set_attr`` sets it on the outermost wrapper instead, which ``OpCostMetrics``
+            reports as an error).
         cost_form: ``"bonus"`` (1 for the cheapest pathway down to 0 for the dearest, linear in
             energy) or ``"penalty"`` (``-energy / max_energy``).
         delay_action: ``"repeat"`` or an action of the inner action space applied on delay ticks.
@@ -99,7 +102,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         gym.Wrapper.__init__(self, env)
 
         self.pathways = _check_pathways(default_pathways(k, asynchronous) if pathways is None else pathways)
-        self.cost_form = cost_form
+        self._cost_form = cost_form
         self._ops_rewards = ops_rewards(self.pathways, cost_form)
         self.lam = lam
         if masked_obs not in MASKED_OBS:
@@ -155,6 +158,16 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._reset_op = next(i for i, p in enumerate(self.pathways) if p.observes)
         self._last_obs = self._zero_obs
         self._episode = _EpisodeTally(len(self.pathways))
+
+    @property
+    def cost_form(self) -> str:
+        """How pathways are rewarded (``"bonus"`` or ``"penalty"``), fixed at construction."""
+        return self._cost_form
+
+    @cost_form.setter
+    def cost_form(self, value: str):
+        raise AttributeError(f"cost_form is fixed at construction (it is {self._cost_form!r}); wrap the env anew "
+                             f"with cost_form={value!r}")
 
     @property
     def lam(self) -> float:
@@ -300,3 +313,36 @@ def _augment_action_space(inner: spaces.Space, n_pathways: int) -> spaces.Space:
     if isinstance(inner, spaces.MultiDiscrete) and inner.nvec.ndim == 1:
         return spaces.MultiDiscrete([n_pathways, *inner.nvec], start=[0, *inner.start], dtype=inner.dtype)
     return spaces.Dict({"op": spaces.Discrete(n_pathways), "action": inner})
+
+
+class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
+    """Replaces the pathway of every action of an ``OpCostWrapper`` env by a random draw: the first
+    predicting pathway with probability ``predict_probability``, else the first observing one. The
+    agent's own gate choice is ignored; its env action is kept. Draws come from ``self.np_random``.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> env = RandomGate(OpCostWrapper(gym.make("CartPole-v1")), predict_probability=1.0)
+        >>> _ = env.reset(seed=0)
+        >>> env.step([0, 1])[4]["observed"]
+        False
+    """
+
+    def __init__(self, env: gym.Env, predict_probability: float):
+        gym.utils.RecordConstructorArgs.__init__(self, predict_probability=predict_probability)
+        gym.ActionWrapper.__init__(self, env)
+        if not 0.0 <= predict_probability <= 1.0:
+            raise ValueError(f"predict_probability must lie in [0, 1], actual value: {predict_probability!r}")
+        if not isinstance(env.action_space, gym.spaces.MultiDiscrete):
+            raise TypeError(f"RandomGate needs an OpCostWrapper with a MultiDiscrete action space, actual: {env.action_space}")
+        pathways = env.get_wrapper_attr("pathways")
+        if all(p.observes for p in pathways):
+            raise ValueError("RandomGate needs a pathway with observes=False to predict with")
+        self.predict_probability = float(predict_probability)
+        self._observe_op = next(i for i, p in enumerate(pathways) if p.observes)
+        self._predict_op = next(i for i, p in enumerate(pathways) if not p.observes)
+
+    def action(self, action):
+        action = np.array(action)
+        action[0] = self._predict_op if self.np_random.random() < self.predict_probability else self._observe_op
+        return action

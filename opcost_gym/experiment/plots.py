@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import csv
-import json
 from collections import defaultdict
 from pathlib import Path
 
@@ -23,8 +22,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from opcost_gym.evaluation import EVAL_FILE, FRAMES_FILE, prediction_rate_by, read_traces  # noqa: E402
-from opcost_gym.training import CHECKPOINT_DIR, RUN_FILE, RunError, load_config, make_env  # noqa: E402
+from opcost_gym.experiment.config import make_env  # noqa: E402
+from opcost_gym.experiment.evaluation import prediction_rate_by, read_traces  # noqa: E402
+from opcost_gym.experiment.run_folder import RunError, RunFolder  # noqa: E402
 
 __all__ = ["learning_curves", "obstacle_distance", "episode_paths", "mean_frames", "plot_runs", "DPI"]
 
@@ -49,15 +49,6 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def _stages_passed(run: Path) -> list[int]:
-    """The steps at which a curriculum run passed its stages (from ``run.json``, or the checkpoint's
-    state while it trains)."""
-    for path in (run / RUN_FILE, run / CHECKPOINT_DIR / "state.json"):
-        if path.is_file():
-            return json.loads(path.read_text()).get("stages_passed_at", [])
-    return []
-
-
 def learning_curves(runs: list[Path], path: Path) -> Path:
     """Return, success rate and prediction rate over training steps, one line per run; dotted lines
     mark where a curriculum run moved to its next stage."""
@@ -67,10 +58,10 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
         ("opcost/prediction_rate", "prediction rate"),
     ]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    lams = sorted({load_config(run).lam for run in runs})
+    lams = sorted({RunFolder(run).read_config().lam for run in runs})
     colours = dict(zip(lams, plt.cm.viridis(np.linspace(0, 0.9, len(lams)))))
     for run in runs:
-        config = load_config(run)
+        config = RunFolder(run).read_config()
         rows = _progress_rows(run)
         label = f"{run.name}: λ={config.lam:g}, seed {config.seed}, {config.algo}"
         for ax, (key, _) in zip(axes, panels):
@@ -78,7 +69,7 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
             if points:
                 x, y = zip(*points)
                 ax.plot(x, y, color=colours[config.lam], label=label)
-            for step in _stages_passed(run):
+            for step in RunFolder(run).stages_passed():
                 ax.axvline(step, color=colours[config.lam], linestyle=":", linewidth=1)
     for ax, (_, title) in zip(axes, panels):
         ax.set_title(title)
@@ -123,8 +114,8 @@ def episode_paths(run: Path, path: Path, episodes: int = 8) -> Path:
     rows = [row for row in read_traces(run) if row.get("x") is not None]
     if not rows:
         raise RunError(f"{run}'s traces record no grid positions: it is not a MiniGrid run")
-    report = json.loads((run / EVAL_FILE).read_text())
-    config = load_config(run)
+    report = RunFolder(run).read_eval()
+    config = RunFolder(run).read_config()
     env = make_env(config, render_mode="rgb_array")
     shown = sorted({row["episode"] for row in rows})[:episodes]
     columns = min(4, len(shown))
@@ -154,9 +145,9 @@ def episode_paths(run: Path, path: Path, episodes: int = 8) -> Path:
 
 def mean_frames(run: Path, path: Path) -> Path:
     """The mean screen over steps that observed, beside the mean over steps that predicted."""
-    frames_path = run / FRAMES_FILE
+    frames_path = RunFolder(run).frames_file
     if not frames_path.is_file():
-        raise RunError(f"{run} has no {FRAMES_FILE}: it is not a pixel run, or has not been evaluated")
+        raise RunError(f"{run} has no {frames_path.name}: it is not a pixel run, or has not been evaluated")
     data = np.load(frames_path)
     frames, observed = data["frames"].astype(float), data["observed"].astype(bool)
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.5))
@@ -173,13 +164,13 @@ def plot_runs(runs: list[Path], out: Path) -> tuple[list[Path], list[str]]:
     """Writes every figure the runs have data for into ``out``. Returns the figures' paths and a
     note for each run whose traces are missing (it has not been evaluated)."""
     for run in runs:
-        load_config(run)  # a missing or corrupted run folder fails before anything is written
+        RunFolder(run).read_config()  # a missing or corrupted run folder fails before anything is written
     out.mkdir(parents=True, exist_ok=True)
     written = [learning_curves(runs, out / "learning_curves.png")]
     notes = []
     for run in runs:
-        if not (run / EVAL_FILE).is_file():
-            notes.append(f"{run} has no {EVAL_FILE}: run `opcost eval {run}` for its trace figures")
+        if not RunFolder(run).eval_file.is_file():
+            notes.append(f"{run} has no eval.json: run `opcost eval {run}` for its trace figures")
             continue
         for figure in (obstacle_distance, episode_paths, mean_frames):
             try:

@@ -15,12 +15,10 @@ resumed at the end of a curriculum stage, where the envs are made anew in any ca
 
 from __future__ import annotations
 
-import json
 import os
 import pickle
 import random
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,30 +26,20 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from opcost_gym.experiment.run_folder import RunFolder, write_atomic
 from opcost_gym.sb3.callbacks import BonusSchedule, StopWhenSolved
 
-__all__ = ["Checkpoint", "restore", "CHECKPOINT_DIR", "STATE_FILE"]
-
-CHECKPOINT_DIR = "checkpoints"
-MODEL_FILE = "model.zip"
-STATE_FILE = "state.json"
-RESUME_FILE = "resume.pkl"
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+__all__ = ["Checkpoint", "restore"]
 
 
 class Checkpoint(BaseCallback):
-    """Saves a checkpoint into ``run/checkpoints`` at the first rollout start ``every`` env steps after
-    the last one. ``state`` is the run's resumable state (``stage``, ``stages_passed_at`` and what an
+    """Saves a checkpoint into the ``run``'s ``checkpoints/`` at the first rollout start ``every`` env
+    steps after the last one. ``state`` is the run's resumable state (``stage``, ``stages_passed_at`` and what an
     earlier checkpoint held); ``envs`` and ``stop`` are set by the training loop for each stage."""
 
-    def __init__(self, run: Path, every: int, state: dict[str, Any], schedule: BonusSchedule):
+    def __init__(self, run: RunFolder, every: int, state: dict[str, Any], schedule: BonusSchedule):
         super().__init__()
-        self.folder = Path(run) / CHECKPOINT_DIR
+        self.run = run
         self.every = every
         self.state = state
         self.schedule = schedule
@@ -73,12 +61,13 @@ class Checkpoint(BaseCallback):
 
     def save(self, with_envs: bool = True) -> None:
         """Writes the checkpoint; ``with_envs=False`` leaves the envs out (they are made anew)."""
-        self.folder.mkdir(exist_ok=True)
-        self.model.save(self.folder / "model.tmp.zip")
-        os.replace(self.folder / "model.tmp.zip", self.folder / MODEL_FILE)
+        self.run.checkpoint_dir.mkdir(exist_ok=True)
+        partial = self.run.checkpoint_dir / "model.tmp.zip"
+        self.model.save(partial)
+        os.replace(partial, self.run.checkpoint_model_file)
         envs = _env_states(self.envs) if with_envs and self.envs is not None else None
         rng = {"torch": th.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}
-        write_atomic(self.folder / RESUME_FILE, pickle.dumps({"rng": rng, "envs": envs}))
+        write_atomic(self.run.resume_file, pickle.dumps({"rng": rng, "envs": envs}))
         self.state.update(
             num_timesteps=self.model.num_timesteps,
             train_seconds=self.train_seconds(),
@@ -86,7 +75,7 @@ class Checkpoint(BaseCallback):
             bonus_outcomes=list(self.schedule.outcomes),
             stage_outcomes=list(self.stop.outcomes) if self.stop is not None else [],
         )
-        write_atomic(self.folder / STATE_FILE, json.dumps(self.state).encode())
+        self.run.write_state(self.state)
         self.last = self.model.num_timesteps
 
     def train_seconds(self) -> float:
@@ -117,12 +106,12 @@ def _unpickle_env(blob: bytes):
     return pickle.loads(blob)
 
 
-def restore(run: Path, envs: DummyVecEnv) -> bool:
+def restore(run: RunFolder, envs: DummyVecEnv) -> bool:
     """Puts the checkpoint's random generators back and, where it holds them, its env states into
     ``envs`` (``Monitor``-wrapped, as ``make_vec_env`` builds them). Returns whether the envs were
     restored: if so the model's last observation is theirs and must be kept. Call it after the model
     is loaded, which reseeds the generators."""
-    with open(Path(run) / CHECKPOINT_DIR / RESUME_FILE, "rb") as file:
+    with open(run.resume_file, "rb") as file:
         saved = pickle.load(file)
     restored = False
     if saved["envs"] is not None and len(saved["envs"]) == len(envs.envs):

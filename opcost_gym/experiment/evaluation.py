@@ -4,14 +4,13 @@
   pixel envs, ``frames.npz``.
 * ``episode_steps``: plays one episode of a model, step by step.
 * ``summarize``: per-episode rows to the ``eval.json`` summary (means with 95% intervals).
-* ``prediction_rate_by``: the prediction rate of trace rows grouped by a fact.
-* ``env_facts``: what a trace records about the env at a step (position, obstacle distance, door).
+* ``read_traces`` and ``prediction_rate_by``: a run's trace rows, and their prediction rate grouped by
+  a fact (``traces.env_facts`` says what a row records about the env).
 """
 
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -20,34 +19,15 @@ from typing import Any, Callable, Iterator
 import gymnasium as gym
 import numpy as np
 
-from opcost_gym.training import RunError, load_config, load_model, make_env
+from opcost_gym.experiment.config import make_env
+from opcost_gym.experiment.run_folder import RunError, RunFolder
+from opcost_gym.experiment.traces import env_facts
+from opcost_gym.experiment.training import load_model
 
-__all__ = ["evaluate", "episode_steps", "summarize", "env_facts", "read_traces", "prediction_rate_by", "EVAL_FILE", "TRACES_FILE", "FRAMES_FILE"]
+__all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "prediction_rate_by", "FRAME_EVERY"]
 
-EVAL_FILE = "eval.json"
-TRACES_FILE = "traces.csv"
-FRAMES_FILE = "frames.npz"
 FRAME_EVERY = 4
 """A pixel env's trace keeps every ``FRAME_EVERY``-th screen."""
-
-
-def env_facts(env: gym.Env) -> dict[str, Any]:
-    """Facts about the env's current state for a trace: agent position and direction in MiniGrid,
-    the distance to the nearest obstacle in Dynamic-Obstacles; in MultiRoom, whether the agent is on or
-    facing a door and the distance to the nearest door."""
-    from opcost_gym.envs.minigrid import at_door, door_distance, obstacle_distance
-
-    unwrapped = env.unwrapped
-    facts: dict[str, Any] = {}
-    if hasattr(unwrapped, "agent_pos") and unwrapped.agent_pos is not None:
-        facts["x"], facts["y"] = (int(v) for v in unwrapped.agent_pos)
-        facts["dir"] = int(unwrapped.agent_dir)
-    if hasattr(unwrapped, "obstacles"):
-        facts["obstacle_distance"] = obstacle_distance(env)
-    if hasattr(unwrapped, "rooms"):
-        facts["at_door"] = int(at_door(env))
-        facts["door_distance"] = door_distance(env)
-    return facts
 
 
 def _interval(values: list[float]) -> dict[str, float]:
@@ -98,8 +78,8 @@ def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool 
     one that observes whenever observing is the likelier choice."""
     if episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, actual value: {episodes!r}")
-    run = Path(run)
-    config = load_config(run)
+    run = RunFolder(run)
+    config = run.read_config()
     model = load_model(run)
     model.set_random_seed(seed)
     env = make_env(config)
@@ -133,12 +113,12 @@ def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool 
         })
     env.close()
 
-    report = {"run": str(run), "env_id": config.env_id, "seed": seed, "deterministic": deterministic,
+    report = {"env_id": config.env_id, "seed": seed, "deterministic": deterministic,
               **summarize(results), "per_episode": results}
-    (run / EVAL_FILE).write_text(json.dumps(report, indent=2))
-    _write_traces(run / TRACES_FILE, rows)
+    run.write_eval(report)
+    _write_traces(run.traces_file, rows)
     if frames:
-        np.savez_compressed(run / FRAMES_FILE, frames=np.stack(frames), observed=np.array(frame_observed),
+        np.savez_compressed(run.frames_file, frames=np.stack(frames), observed=np.array(frame_observed),
                             trace_row=np.array(frame_rows))
     return report
 
@@ -163,9 +143,9 @@ def prediction_rate_by(rows: list[dict[str, Any]], group: Callable[[dict[str, An
 
 def read_traces(run: Path) -> list[dict[str, Any]]:
     """The rows of a run's ``traces.csv``, numbers parsed; ``RunError`` if there is none."""
-    path = Path(run) / TRACES_FILE
+    path = RunFolder(run).traces_file
     if not path.is_file():
-        raise RunError(f"{run} has no {TRACES_FILE}: run `opcost eval {run}` first")
+        raise RunError(f"{run} has no {path.name}: run `opcost eval {run}` first")
     with open(path, newline="") as f:
         return [{key: _number(value) for key, value in row.items()} for row in csv.DictReader(f)]
 

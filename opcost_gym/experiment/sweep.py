@@ -9,17 +9,21 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import os
+import tempfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
-from opcost_gym.evaluation import EVAL_FILE, evaluate
-from opcost_gym.training import RunError, TrainConfig, train
+from opcost_gym.experiment.config import TrainConfig
+from opcost_gym.experiment.evaluation import evaluate
+from opcost_gym.experiment.run_folder import RunError, RunFolder
+from opcost_gym.experiment.training import train
 
 __all__ = ["sweep", "run_jobs", "aggregate", "BACKENDS", "run_name"]
 
@@ -32,10 +36,6 @@ def run_name(config: TrainConfig) -> str:
 
 
 def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> str:
-    import tempfile
-
-    import torch
-
     torch.set_num_threads(1)
     # ViZDoom writes _vizdoom/ into the working directory, and two processes creating it at once
     # crash one of them: each job works in a folder of its own.
@@ -48,10 +48,8 @@ def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> str
 def aggregate(runs: list[Path]) -> list[dict[str, Any]]:
     """One row per ``lam``: the mean and standard deviation over seeds of each run's evaluation means."""
     by_lam: dict[float, list[dict[str, Any]]] = {}
-    for run in runs:
-        report = json.loads((run / EVAL_FILE).read_text())
-        lam = json.loads((run / "config.json").read_text())["config"]["lam"]
-        by_lam.setdefault(lam, []).append(report)
+    for run in map(RunFolder, runs):
+        by_lam.setdefault(run.read_config().lam, []).append(run.read_eval())
     rows = []
     for lam in sorted(by_lam):
         reports = by_lam[lam]
@@ -96,7 +94,7 @@ def sweep(
     if not lams or seeds < 1:
         raise ValueError(f"a sweep needs at least one lam and seeds >= 1, actual values: {lams}, {seeds}")
     out = Path(out)
-    if out.is_file() or (out.exists() and any(out.iterdir())):
+    if RunFolder(out).is_used():
         raise RunError(f"{out} is not an empty folder; choose a new one for the sweep")
     configs = [dataclasses.replace(base, lam=lam, seed=base.seed + s) for lam in lams for s in range(seeds)]
     runs = run_jobs({out / run_name(c): c for c in configs}, episodes, eval_seed, backend, workers, progress)
@@ -119,7 +117,7 @@ def run_jobs(
         raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
     ray = _import_ray() if backend == "ray" else None
     for run in jobs:
-        if run.is_file() or (run.exists() and any(run.iterdir())):
+        if RunFolder(run).is_used():
             raise RunError(f"{run} is not an empty folder; choose a new one")
     arguments = [(dataclasses.asdict(config), str(run.resolve()), episodes, eval_seed) for run, config in jobs.items()]
     if ray is not None:
@@ -132,8 +130,6 @@ def run_jobs(
 
 
 def _run_locally(jobs, workers: int, progress: bool) -> list[str]:
-    from tqdm import tqdm
-
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
         futures = [pool.submit(_job, *job) for job in jobs]
         return [f.result() for f in tqdm(as_completed(futures), total=len(futures), desc="sweep", disable=not progress)]

@@ -1,0 +1,178 @@
+"""The settings of a training run.
+
+* ``TrainConfig``: every setting, checked on construction; each field's docstring is its help on
+  the command line.
+* ``make_env``: one env of a run.
+* ``field_help``: those docstrings, by field name.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import math
+import platform
+from dataclasses import dataclass, field
+from functools import cache
+from importlib import metadata
+from typing import Any
+
+import gymnasium as gym
+
+import opcost_gym
+from opcost_gym.pathways import COST_FORMS
+from opcost_gym.sb3.callbacks import BONUS_METRICS
+from opcost_gym.wrappers import RandomGate
+
+__all__ = ["TrainConfig", "make_env", "field_help", "package_versions", "ALGOS"]
+
+ALGOS = ("opcost-ppo", "recurrent-ppo")
+_PACKAGES = ("opcost_gym", "gymnasium", "minigrid", "vizdoom", "stable_baselines3", "sb3_contrib", "torch", "numpy")
+
+
+@dataclass
+class TrainConfig:
+    """Every setting of a training run."""
+
+    env_id: str
+    """A registered Gymnasium id; non-OpCost ids are wrapped by ``opcost_gym.make``."""
+    algo: str = "opcost-ppo"
+    """``opcost-ppo`` (two reward streams) or ``recurrent-ppo`` (stock, one scalar reward)."""
+    steps: int = 100_000
+    """Env steps to train."""
+    seed: int = 0
+    """Seed of the model and of the envs (env ``i`` gets ``seed + i``)."""
+    n_envs: int = 8
+    """Envs stepped in parallel."""
+    lam: float = 0.0
+    """Weight of the operation reward once the bonus is on."""
+    bonus_after: float | None = None
+    """Mean over ``bonus_window`` episodes of ``bonus_metric`` that switches ``lam`` on; ``None``: on from the start."""
+    bonus_metric: str = "success"
+    """``success`` (the success rate) or ``return`` (the episode return, for envs without success)."""
+    bonus_window: int = 100
+    """Episodes averaged for ``bonus_after`` and ``curriculum_after``."""
+    bonus_ramp: int = 0
+    """Env steps over which ``lam`` rises once switched on."""
+    k: int = 2
+    """Cost of observing relative to predicting."""
+    asynchronous: bool = False
+    """Whether observing takes ``k`` env ticks."""
+    cost_form: str = "bonus"
+    """``bonus`` (the paper's reward for cheap pathways) or ``penalty`` (a charge for dear ones)."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keywords for the env (``progress_reward``, ``size``, ...)."""
+    n_steps: int = 64
+    """Steps per env in each rollout."""
+    batch_size: int = 512
+    """Minibatch size of each update."""
+    n_epochs: int = 4
+    """Passes over each rollout."""
+    learning_rate: float = 5e-4
+    """Adam's step size."""
+    gamma: float = 0.99
+    """Discount factor."""
+    ent_coef: float = 0.01
+    """Entropy weight of the actor (and of the whole policy for ``recurrent-ppo``)."""
+    gate_ent_coef: float = 0.05
+    """Entropy weight of the gate; at 0.01 the gate settles on observing before the bonus comes on."""
+    prediction_coef: float = 0.0
+    """Weight of ``OpCostPPO``'s latent-prediction loss (the predictor learns ``phi`` of the next
+    observation); 0 trains the predictor through the return only, as the paper does."""
+    hidden_size: int = 128
+    """Size of the recurrent state and of the encoder's latent."""
+    update_rule: str = "replace"
+    """``replace`` (an observation replaces the state) or ``fused`` (it goes through the cell)."""
+    checkpoint_every: int = 10_000
+    """Env steps between checkpoints; a killed run loses at most this many."""
+    random_gate: float | None = None
+    """Baseline: ignore the gate and predict with this probability (observational dropout)."""
+    curriculum: list[dict[str, Any]] = field(default_factory=list)
+    """Stages before the run's env: ``env_kwargs`` overrides (e.g. ``{"n_rooms": 2}``), each trained
+    until the mean ``bonus_metric`` of ``bonus_window`` episodes reaches ``curriculum_after``."""
+    curriculum_after: float = 0.8
+    """The mean ``bonus_metric`` over ``bonus_window`` episodes that ends a curriculum stage."""
+
+    def __post_init__(self):
+        if self.env_id not in gym.registry:
+            _register_optional_ids()
+        if self.env_id not in gym.registry:
+            raise ValueError(f"unknown env id {self.env_id!r}; the OpCost ids are {_opcost_ids()}")
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, actual value: {self.algo!r}")
+        if self.cost_form not in COST_FORMS:
+            raise ValueError(f"cost_form must be one of {COST_FORMS}, actual value: {self.cost_form!r}")
+        for name in ("steps", "n_envs", "n_steps", "batch_size", "n_epochs", "k", "hidden_size", "checkpoint_every",
+                     "bonus_window"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be an integer >= 1, actual value: {getattr(self, name)!r}")
+        for name in ("lam", "learning_rate", "gamma", "ent_coef", "gate_ent_coef", "prediction_coef"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, actual value: {value!r}")
+        if self.bonus_metric not in BONUS_METRICS:
+            raise ValueError(f"bonus_metric must be one of {BONUS_METRICS}, actual value: {self.bonus_metric!r}")
+        if self.bonus_metric == "success" and self.bonus_after is not None and not 0 <= self.bonus_after <= 1:
+            raise ValueError(f"bonus_after must be a success rate in [0, 1], actual value: {self.bonus_after!r}")
+        if self.random_gate is not None and not 0 <= self.random_gate <= 1:
+            raise ValueError(f"random_gate must be a probability in [0, 1], actual value: {self.random_gate!r}")
+        if self.prediction_coef and (self.algo != "opcost-ppo" or self.update_rule != "replace"):
+            raise ValueError("prediction_coef needs algo='opcost-ppo' and update_rule='replace'")
+        if not isinstance(self.curriculum, list) or not all(isinstance(stage, dict) for stage in self.curriculum):
+            raise ValueError(f"curriculum must be a list of env_kwargs dicts, actual value: {self.curriculum!r}")
+        if not isinstance(self.curriculum_after, (int, float)) or not math.isfinite(self.curriculum_after):
+            raise ValueError(f"curriculum_after must be a finite number, actual value: {self.curriculum_after!r}")
+        if self.bonus_metric == "success" and not 0 <= self.curriculum_after <= 1:
+            raise ValueError(f"curriculum_after must be a success rate in [0, 1], actual value: {self.curriculum_after!r}")
+        if self.bonus_ramp < 0:
+            raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
+
+    def stages(self) -> list["TrainConfig"]:
+        """The config of each curriculum stage, then this config without its curriculum."""
+        final = dataclasses.replace(self, curriculum=[])
+        return [dataclasses.replace(final, env_kwargs={**self.env_kwargs, **stage}) for stage in self.curriculum] + [final]
+
+    def wrapper_kwargs(self) -> dict[str, Any]:
+        return {"k": self.k, "asynchronous": self.asynchronous, "cost_form": self.cost_form}
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _opcost_ids() -> list[str]:
+    return sorted(i for i, spec in gym.registry.items() if str(spec.entry_point).startswith("opcost_gym"))
+
+
+def _register_optional_ids() -> None:
+    import minigrid  # noqa: F401  (registers the MiniGrid ids)
+
+
+def make_env(config: TrainConfig, **overrides) -> gym.Env:
+    """One env of the run (``overrides`` go to ``opcost_gym.make``, e.g. ``render_mode``)."""
+    env = opcost_gym.make(config.env_id, **config.wrapper_kwargs(), **config.env_kwargs, **overrides)
+    return env if config.random_gate is None else RandomGate(env, config.random_gate)
+
+
+def package_versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            versions[name] = metadata.version(name.replace("_", "-"))
+        except metadata.PackageNotFoundError:
+            versions[name] = metadata.version(name)
+    return versions
+
+
+
+
+@cache
+def field_help() -> dict[str, str]:
+    """The docstring under each ``TrainConfig`` field, by field name ("" for none)."""
+    body = ast.parse(inspect.getsource(TrainConfig)).body[0].body
+    docs = {}
+    for node, after in zip(body, body[1:] + [None]):
+        if isinstance(node, ast.AnnAssign):
+            is_doc = isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+            docs[node.target.id] = inspect.cleandoc(after.value.value) if is_doc else ""
+    return docs

@@ -1,0 +1,131 @@
+"""The run folder: where a training run keeps everything, and the one place that knows its layout.
+
+A run folder holds:
+
+* ``config.json``: the ``TrainConfig`` and the package versions;
+* ``model.zip`` and ``run.json`` (steps, training seconds, when the bonus came on, the curriculum's
+  stages), both written when training finishes;
+* ``checkpoints/``: ``model.zip``, ``state.json`` and ``resume.pkl`` of the latest checkpoint
+  (see ``opcost_gym.experiment.checkpoint``);
+* ``monitor/`` (SB3 ``Monitor`` CSVs; ``monitor/stage<i>/`` for each curriculum stage),
+  ``progress.csv`` (and a ``progress_from_<step>.csv`` for each resume) and ``tb/`` (TensorBoard);
+* after ``evaluate``: ``eval.json``, ``traces.csv`` and, for pixel envs, ``frames.npz``.
+
+JSON files hold no paths but ones relative to the run folder.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from opcost_gym.experiment.config import TrainConfig, package_versions
+
+__all__ = ["RunFolder", "RunError", "write_atomic"]
+
+
+class RunError(Exception):
+    """A run folder that cannot be used as asked (used, missing, corrupted, unfinished)."""
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Writes ``data`` to ``path`` so that a reader never sees half a file."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _write_json(path: Path, value: Any) -> None:
+    write_atomic(path, json.dumps(value, indent=2).encode())
+
+
+class RunFolder:
+    """The files of the run folder at ``path``."""
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        self.config_file = self.path / "config.json"
+        self.model_file = self.path / "model.zip"
+        self.summary_file = self.path / "run.json"
+        self.eval_file = self.path / "eval.json"
+        self.traces_file = self.path / "traces.csv"
+        self.frames_file = self.path / "frames.npz"
+        self.monitor_dir = self.path / "monitor"
+        self.checkpoint_dir = self.path / "checkpoints"
+        self.checkpoint_model_file = self.checkpoint_dir / "model.zip"
+        self.state_file = self.checkpoint_dir / "state.json"
+        self.resume_file = self.checkpoint_dir / "resume.pkl"
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    def is_used(self) -> bool:
+        """Whether ``path`` is a file or a folder with something in it."""
+        return self.path.is_file() or (self.path.exists() and any(self.path.iterdir()))
+
+    def create(self, config: TrainConfig) -> None:
+        """Makes the folder and writes ``config.json``; ``RunError`` if the folder is in use."""
+        if self.is_used():
+            raise RunError(f"{self.path} is not an empty folder; choose a new one, or resume a run with --resume")
+        self.path.mkdir(parents=True, exist_ok=True)
+        _write_json(self.config_file, {"config": config.to_json(), "versions": package_versions()})
+
+    def read_config(self) -> TrainConfig:
+        """The run's config; ``RunError`` if it is missing or unreadable."""
+        if not self.config_file.is_file():
+            raise RunError(f"{self.path} is not a run folder: it has no {self.config_file.name}")
+        try:
+            return TrainConfig(**json.loads(self.config_file.read_text())["config"])
+        except (ValueError, KeyError, TypeError) as error:
+            raise RunError(f"{self.config_file} is corrupted: {error}") from error
+
+    def trained_model_file(self) -> Path:
+        """``model.zip``, or the latest checkpoint's of an unfinished run; ``RunError`` if neither."""
+        for path in (self.model_file, self.checkpoint_model_file):
+            if path.is_file():
+                return path
+        raise RunError(f"{self.path} has no model: neither {self.model_file.name} nor a checkpoint")
+
+    def read_state(self) -> dict[str, Any]:
+        """The latest checkpoint's state; ``RunError`` if the run finished or has no checkpoint."""
+        if self.model_file.is_file():
+            raise RunError(f"{self.path} has finished training: nothing to resume")
+        if not self.state_file.is_file():
+            raise RunError(f"{self.path} has no checkpoint to resume from")
+        try:
+            return json.loads(self.state_file.read_text())
+        except ValueError as error:
+            raise RunError(f"{self.state_file} is corrupted: {error}") from error
+
+    def write_state(self, state: dict[str, Any]) -> None:
+        self.checkpoint_dir.mkdir(exist_ok=True)
+        _write_json(self.state_file, state)
+
+    def read_summary(self) -> dict[str, Any]:
+        """``run.json``; ``RunError`` if the run has not finished training."""
+        if not self.summary_file.is_file():
+            raise RunError(f"{self.path} has no {self.summary_file.name}: it has not finished training")
+        return json.loads(self.summary_file.read_text())
+
+    def write_summary(self, summary: dict[str, Any]) -> None:
+        _write_json(self.summary_file, summary)
+
+    def stages_passed(self) -> list[int]:
+        """The steps at which a curriculum run passed its stages (from ``run.json``, or the
+        checkpoint's state while it trains)."""
+        for path in (self.summary_file, self.state_file):
+            if path.is_file():
+                return json.loads(path.read_text()).get("stages_passed_at", [])
+        return []
+
+    def read_eval(self) -> dict[str, Any]:
+        """``eval.json``; ``RunError`` if the run has not been evaluated."""
+        if not self.eval_file.is_file():
+            raise RunError(f"{self.path} has no {self.eval_file.name}: run `opcost eval {self.path}` first")
+        return json.loads(self.eval_file.read_text())
+
+    def write_eval(self, report: dict[str, Any]) -> None:
+        """Writes ``eval.json``, naming the run by its folder's name."""
+        _write_json(self.eval_file, {"run": self.path.name, **report})

@@ -1,0 +1,131 @@
+"""Training runs: ``train`` a config into a run folder, or resume a killed one exactly.
+
+* ``train``: trains a new run into an empty folder, or resumes one from its last checkpoint.
+* ``load_model``: the trained (or latest checkpointed) model of a run.
+
+A curriculum (``TrainConfig.curriculum``) trains on easier envs first: each stage's ``env_kwargs``
+until the agent solves it, then the next, ending on the run's own env, where the bonus schedule runs.
+Its ``run.json`` adds ``stages_passed_at`` (the step each stage ended) and ``final_stage_reached``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from opcost_gym.experiment.checkpoint import Checkpoint, restore
+from opcost_gym.experiment.config import TrainConfig, make_env
+from opcost_gym.experiment.run_folder import RunError, RunFolder
+from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
+
+__all__ = ["train", "load_model", "ALGO_CLASSES"]
+
+ALGO_CLASSES = {"opcost-ppo": OpCostPPO, "recurrent-ppo": RecurrentPPO}
+
+
+def load_model(run: Path | RunFolder, device: str = "cpu"):
+    """The trained model of a run: ``model.zip``, or the latest checkpoint of an unfinished run."""
+    run = run if isinstance(run, RunFolder) else RunFolder(run)
+    config = run.read_config()
+    path = run.trained_model_file()
+    try:
+        return ALGO_CLASSES[config.algo].load(path, device=device)
+    except Exception as error:  # a truncated or foreign zip
+        raise RunError(f"{path} is corrupted: {error}") from error
+
+
+def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_bar: bool = True):
+    """Trains ``config`` into the run folder ``out``, or with ``resume`` continues the run there from
+    its last checkpoint (``config`` is then read from the folder). Returns the trained model."""
+    run = RunFolder(out)
+    if resume:
+        config = run.read_config()
+        state = run.read_state()
+    else:
+        run.create(config)
+        state = {"num_timesteps": 0, "bonus_switched_at": None}
+    state.setdefault("stage", 0)
+    state.setdefault("stages_passed_at", [])
+
+    schedule = BonusSchedule(config.lam, after_success=config.bonus_after, window=config.bonus_window,
+                             ramp_steps=config.bonus_ramp, metric=config.bonus_metric)
+    schedule.switched_at = state["bonus_switched_at"]
+    schedule.outcomes.extend(state.get("bonus_outcomes", []))
+    checkpoint = Checkpoint(run, config.checkpoint_every, state, schedule)
+    stages = config.stages()
+    model = load_model(run) if resume else None
+    resuming = resume
+    while True:
+        final = state["stage"] == len(stages) - 1
+        env = _stage_envs(run, stages, state["stage"], seed=config.seed + (model.num_timesteps if model else 0),
+                          append=resuming)
+        stop = None if final else StopWhenSolved(config.curriculum_after, config.bonus_window, config.bonus_metric)
+        if model is None:
+            model = ALGO_CLASSES[config.algo](OpCostPolicy, env, **_algo_kwargs(config))
+            model.set_logger(_logger(run, "progress.csv"))
+        elif resuming:
+            model.set_env(env, force_reset=not restore(run, env))
+            model.set_logger(_logger(run, f"progress_from_{state['num_timesteps']}.csv"))
+            if stop is not None:
+                stop.outcomes.extend(state.get("stage_outcomes", []))
+        else:
+            model.set_env(env)
+        checkpoint.envs, checkpoint.stop = env, stop
+        remaining = config.steps - model.num_timesteps
+        if remaining > 0:
+            model.learn(remaining, callback=[schedule if final else stop, checkpoint, OpCostMetrics()],
+                        reset_num_timesteps=False, progress_bar=progress_bar)
+        env.close()
+        if final or not stop.solved:
+            break
+        state["stage"] += 1
+        state["stages_passed_at"].append(model.num_timesteps)
+        checkpoint.stop = None
+        checkpoint.save(with_envs=False)
+        resuming = False
+    model.save(run.model_file)
+    summary = {"num_timesteps": model.num_timesteps, "train_seconds": checkpoint.train_seconds(),
+               "bonus_switched_at": schedule.switched_at}
+    if config.curriculum:
+        summary.update(stages_passed_at=state["stages_passed_at"], final_stage_reached=final)
+    run.write_summary(summary)
+    return model
+
+
+def _stage_envs(run: RunFolder, stages: list[TrainConfig], stage: int, seed: int, append: bool) -> DummyVecEnv:
+    """The vector env of a curriculum stage (the last is the run's own env), logging to its monitor
+    folder; ``append`` continues the monitor files of a killed run."""
+    final = stage == len(stages) - 1
+    return make_vec_env(
+        lambda: make_env(stages[stage]),
+        n_envs=stages[stage].n_envs,
+        seed=seed,
+        monitor_dir=str(run.monitor_dir if final else run.monitor_dir / f"stage{stage}"),
+        monitor_kwargs={"override_existing": not append},
+    )
+
+
+def _logger(run: RunFolder, csv_name: str) -> Logger:
+    return Logger(str(run.path), [CSVOutputFormat(str(run.path / csv_name)), TensorBoardOutputFormat(str(run.path / "tb"))])
+
+
+def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
+    kwargs = dict(
+        n_steps=config.n_steps,
+        batch_size=config.batch_size,
+        n_epochs=config.n_epochs,
+        learning_rate=config.learning_rate,
+        gamma=config.gamma,
+        ent_coef=config.ent_coef,
+        seed=config.seed,
+        device="cpu",
+        policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule),
+    )
+    if config.algo == "opcost-ppo":
+        kwargs.update(gate_ent_coef=config.gate_ent_coef, prediction_coef=config.prediction_coef)
+    return kwargs

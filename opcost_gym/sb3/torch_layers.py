@@ -1,0 +1,114 @@
+"""Torch layers of the policy, as SB3 keeps them in its ``torch_layers``.
+
+* ``PerceptionEncoder``: ``phi``, one encoder per observation key (grid CNN, pixel CNN, MLP), fused
+  into the latent ``z = tanh(W [features])``.
+* ``grid_cnn`` and ``nature_cnn``: the image encoders it picks from.
+* ``mlp``: the heads' multilayer perceptron with orthogonal initialisation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space_channels_first, preprocess_obs
+from torch import nn
+
+__all__ = ["PerceptionEncoder", "grid_cnn", "nature_cnn", "mlp", "GRID_MAX_SIDE"]
+
+GRID_MAX_SIDE = 16  # images no larger than this a side are symbolic grids (MiniGrid), not pixels
+
+
+def grid_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
+    """The MiniGrid encoder: three 2x2 convolutions and a max-pool, on raw object/colour/state ids."""
+    net = nn.Sequential(
+        nn.Conv2d(channels, 16, 2), nn.ReLU(), nn.MaxPool2d(2),
+        nn.Conv2d(16, 32, 2), nn.ReLU(),
+        nn.Conv2d(32, 64, 2), nn.ReLU(),
+        nn.Flatten(),
+    )
+    with th.no_grad():
+        size = net(th.zeros(1, channels, height, width)).shape[1]
+    return net, size
+
+
+def nature_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
+    """The Nature-DQN encoder for pixels scaled to [0, 1]."""
+    net = nn.Sequential(
+        nn.Conv2d(channels, 32, 8, stride=4), nn.ReLU(),
+        nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
+        nn.Flatten(),
+    )
+    with th.no_grad():
+        size = net(th.zeros(1, channels, height, width)).shape[1]
+    return net, size
+
+
+class _ImageInput(nn.Module):
+    """An image (channels last, or first where SB3's ``VecTransposeImage`` moved them) to the CNN's
+    channels-first float input."""
+
+    def __init__(self, cnn: nn.Module, scale: float, channels_last: bool):
+        super().__init__()
+        self.cnn = cnn
+        self.scale = scale
+        self.channels_last = channels_last
+
+    def forward(self, image: th.Tensor) -> th.Tensor:
+        image = image.float() * self.scale
+        return self.cnn(image.permute(0, 3, 1, 2) if self.channels_last else image)
+
+
+class PerceptionEncoder(nn.Module):
+    """``phi``: encodes the perception keys of an observation into a latent of size ``latent_dim``.
+
+    Each key gets an encoder chosen from its space: a 3-D ``Box`` no larger than 16 a side is a
+    MiniGrid grid (``grid_cnn`` on raw ids), a larger one is pixels (``nature_cnn`` on values / 255),
+    anything else is flattened (Discrete and MultiDiscrete one-hot) through a 64-unit MLP.
+    """
+
+    def __init__(self, observation_space: spaces.Dict, keys: list[str], latent_dim: int):
+        super().__init__()
+        self.observation_space = observation_space
+        self.keys = keys
+        encoders, total = {}, 0
+        for key in keys:
+            space = observation_space[key]
+            if isinstance(space, spaces.Box) and len(space.shape) == 3:
+                channels_last = not is_image_space_channels_first(space)
+                height, width, channels = space.shape if channels_last else np.roll(space.shape, -1)
+                pixels = max(height, width) > GRID_MAX_SIDE
+                cnn, size = (nature_cnn if pixels else grid_cnn)(channels, height, width)
+                encoders[key] = _ImageInput(cnn, 1.0 / 255.0 if pixels else 1.0, channels_last)
+            else:
+                size = 64
+                encoders[key] = nn.Sequential(nn.Linear(spaces.flatdim(space), size), nn.Tanh())
+            total += size
+        self.encoders = nn.ModuleDict(encoders)
+        self.fuse = nn.Sequential(nn.Linear(total, latent_dim), nn.Tanh())
+
+    def forward(self, obs: dict[str, th.Tensor], preprocessed: bool = False) -> th.Tensor:
+        """Encodes raw observations, or ones SB3's ``preprocess_obs`` already one-hot encoded (with
+        images left unscaled) where ``preprocessed``."""
+        features = []
+        for key in self.keys:
+            value = obs[key]
+            if not isinstance(self.encoders[key], _ImageInput):
+                value = (value if preprocessed else preprocess_obs(value, self.observation_space[key])).flatten(1)
+            features.append(self.encoders[key](value))
+        return self.fuse(th.cat(features, dim=1))
+
+
+def mlp(in_dim: int, hidden: list[int], out_dim: int, out_gain: float) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for size in hidden:
+        linear = nn.Linear(in_dim, size)
+        nn.init.orthogonal_(linear.weight, gain=np.sqrt(2))
+        nn.init.zeros_(linear.bias)
+        layers += [linear, nn.Tanh()]
+        in_dim = size
+    head = nn.Linear(in_dim, out_dim)
+    nn.init.orthogonal_(head.weight, gain=out_gain)
+    nn.init.zeros_(head.bias)
+    return nn.Sequential(*layers, head)

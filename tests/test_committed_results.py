@@ -1,0 +1,46 @@
+"""The committed results under ``benchmarks/results/``: portable JSON, and models that re-evaluate to
+the ``eval.json`` beside them (slow: ``make test-slow``)."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from opcost_gym.experiment import RunFolder, evaluate
+
+RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+RUNS = sorted(path.parent for path in RESULTS.rglob("model.zip"))
+
+
+def strings(value):
+    if isinstance(value, str):
+        yield value
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield key
+            yield from strings(item)
+    elif isinstance(value, list):
+        for item in value:
+            yield from strings(item)
+
+
+def test_committed_json_holds_no_absolute_path():
+    files = sorted(RESULTS.rglob("*.json"))
+    assert len(files) > len(RUNS) > 0
+    for path in files:
+        absolute = [text for text in strings(json.loads(path.read_text())) if text.startswith(("/", "~"))]
+        assert absolute == [], path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("run", RUNS, ids=[str(run.relative_to(RESULTS)) for run in RUNS])
+def test_committed_model_re_evaluates_to_its_eval_json(run, tmp_path):
+    committed = RunFolder(run).read_eval()
+    copy = tmp_path / run.name
+    copy.mkdir()
+    for name in ("config.json", "model.zip"):
+        shutil.copy(run / name, copy / name)
+    evaluate(copy, episodes=committed["episodes"], seed=committed["seed"], deterministic=committed["deterministic"])
+    again = RunFolder(copy).read_eval()
+    assert again == committed
