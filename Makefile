@@ -23,7 +23,7 @@ test: install
 	$(BIN)/python -m pytest -m "not slow" -n 2
 
 test-slow: install
-	$(BIN)/python -m pytest -m slow
+	$(BIN)/python -m pytest -m slow -n 2
 
 # Mutation testing of the wrapper, the two-stream algorithm, the callbacks and the resume path
 # (pyproject.toml's [tool.mutmut]); about an hour on 2 cores, then the kill rate per module.

@@ -337,7 +337,7 @@ def test_policy_bad_input():
         OpCostPolicy(env.observation_space["obs"], env.action_space, lambda _: 1e-3)
     with pytest.raises(ValueError, match="gate_ent_coef must be a finite float >= 0"):
         OpCostPPO(OpCostPolicy, tick_vec_env(), gate_ent_coef=-1.0)
-    with pytest.raises(TypeError, match="policy must be OpCostPolicy"):
+    with pytest.raises(TypeError, match=r"^policy must be OpCostPolicy \(or a subclass\), actual value: Recurrent\w+Policy$"):
         OpCostPPO("MultiInputLstmPolicy", tick_vec_env())
 
 
@@ -397,7 +397,7 @@ def test_metrics_logged_from_hand_fed_steps():
     env = SimpleNamespace(env_method=lambda *args, **kwargs: [0.25], get_attr=lambda *args, **kwargs: [0.25])
     metrics.model = SimpleNamespace(policy=policy, logger=logger, get_env=lambda: env)
     metrics._on_rollout_start()
-    episode_a = {"prediction_rate": 0.5, "energy": 6.0}
+    episode_a = {"prediction_rate": 0.2, "energy": 6.0}
     episode_b = {"prediction_rate": 0.0, "energy": 4.0}
     episode_c = {"prediction_rate": 1.0, "energy": 2.0}
     for infos in (
@@ -420,6 +420,20 @@ def test_metrics_logged_from_hand_fed_steps():
     }
     metrics._on_rollout_start()
     assert policy.encoder_calls == 0 and policy.rows_seen == 0
+    default = OpCostMetrics()
+    assert default.episode_returns.maxlen == default.episode_prediction_rates.maxlen == 100 and default.verbose == 0
+
+
+def test_metrics_without_encoder_counters():
+    metrics = OpCostMetrics()
+    logger = RecordingLogger()
+    env = SimpleNamespace(env_method=lambda *args, **kwargs: [0.0], get_attr=lambda *args, **kwargs: [0.0])
+    metrics.model = SimpleNamespace(policy=SimpleNamespace(), logger=logger, get_env=lambda: env)  # a stock policy
+    metrics._on_rollout_start()
+    metrics.locals = {"infos": [step_info(True, 1.0)]}
+    metrics._on_step()
+    metrics._on_rollout_end()
+    assert logger.values == {"opcost/prediction_rate": 0.0, "opcost/lam": 0.0}
 
 
 def ended(returns_and_lengths, done=True) -> dict:
@@ -484,11 +498,11 @@ def test_stop_when_solved_bad_input(kwargs, message):
 
 
 def test_ppo_bad_input():
-    with pytest.raises(ValueError, match="clip_range_vf must be None"):
+    with pytest.raises(ValueError, match="^clip_range_vf must be None: OpCostPPO does not clip its value heads$"):
         OpCostPPO(OpCostPolicy, tick_vec_env(), clip_range_vf=0.2)
     with pytest.raises(ValueError, match="prediction_coef must be a finite float >= 0"):
         OpCostPPO(OpCostPolicy, tick_vec_env(), prediction_coef=float("nan"))
-    with pytest.raises(ValueError, match="prediction_coef needs update_rule='replace'"):
+    with pytest.raises(ValueError, match="^prediction_coef needs update_rule='replace': the fused cell sees the encoding it predicts$"):
         OpCostPPO(OpCostPolicy, tick_vec_env(), prediction_coef=0.1, policy_kwargs=dict(update_rule="fused"))
 
 

@@ -6,6 +6,7 @@ import copy
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from opcost_gym import OpCostWrapper
@@ -225,3 +226,53 @@ def test_rollout_rewards_bootstrap_truncation_only(inner, wrapper_kwargs, pathwa
     np.testing.assert_allclose(buffer.ext_rewards.T, ext_rewards, rtol=1e-6)
     np.testing.assert_allclose(buffer.returns[-1], last_returns[0], rtol=1e-6)
     np.testing.assert_allclose(buffer.ext_returns[-1], last_returns[1], rtol=1e-6)
+
+
+def counting_steps(model: OpCostPPO) -> list[int]:
+    steps: list[int] = []
+    original = model.policy.optimizer.step
+    model.policy.optimizer.step = lambda *args, **kwargs: (steps.append(1), original(*args, **kwargs))[1]
+    return steps
+
+
+def collected_model(**kwargs) -> OpCostPPO:
+    wrappers = [OpCostWrapper(TickEnv(terminate_at=5), lam=0.5), OpCostWrapper(TickEnv(truncate_at=3), lam=0.5)]
+    model = tick_model(wrappers, batch_size=8, n_epochs=3, **kwargs)
+    model.set_logger(configure(None, []))
+    epochs, model.n_epochs = model.n_epochs, 0
+    model.learn(16)
+    model.n_epochs = epochs
+    return model
+
+
+def test_train_logs_each_term_and_counts_its_updates():
+    model = collected_model(clip_range=0.3)
+    steps = counting_steps(model)
+    np.random.seed(0)
+    model.train()
+    logged = model.logger.name_to_value
+    assert len(steps) == 3 * 2 and model._n_updates == 3
+    assert logged["train/n_updates"] == 3 and model.logger.name_to_excluded["train/n_updates"] == ("tensorboard",)
+    assert logged["train/clip_range"] == 0.3
+    assert 0 <= logged["train/approx_kl"] < 0.05 and logged["train/actor_clip_fraction"] <= 1.0
+    for key in ("loss", "actor_policy_loss", "gate_policy_loss", "actor_value_loss", "gate_value_loss",
+                "actor_entropy", "gate_entropy", "gate_clip_fraction", "prediction_loss"):
+        assert np.isfinite(logged[f"train/{key}"]), key
+    assert logged["train/actor_entropy"] > 0 and logged["train/gate_entropy"] > 0
+
+
+@pytest.mark.parametrize("target_kl, updates", [(1e-9, 1), (10.0, 6)])
+def test_train_stops_at_the_target_kl(target_kl, updates):
+    # before the first update the policy is the rollout's (approx_kl ~ 0); after it, far from 1e-9
+    model = collected_model(target_kl=target_kl)
+    steps = counting_steps(model)
+    model.train()
+    assert len(steps) == updates and model._n_updates == (1 if updates == 1 else 3)
+
+
+def test_buffer_and_model_share_gamma_and_gae_lambda():
+    model = tick_model([OpCostWrapper(TickEnv()), OpCostWrapper(TickEnv())], gamma=0.8, gae_lambda=0.6)
+    assert (model.rollout_buffer.gamma, model.rollout_buffer.gae_lambda) == (0.8, 0.6)
+    assert model.gate_ent_coef == 0.05 and model.prediction_coef == 0.0
+    positional = OpCostPPO(OpCostPolicy, model.env, 3e-4, n_steps=8, batch_size=16, device="cpu")
+    assert positional.learning_rate == 3e-4
