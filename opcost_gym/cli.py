@@ -28,7 +28,9 @@ app = typer.Typer(
 DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 DEMO_LAMS = (0.0, 0.015)
 JSON_FIELDS = {"env_kwargs": dict, "curriculum": list}
-_OPTION_TYPES = {"str": str, "int": int, "float": float, "bool": bool, "float | None": Optional[float]}
+FLAGS = {"fork_from": "--from"}
+_OPTION_TYPES = {"str": str, "int": int, "float": float, "bool": bool, "float | None": Optional[float],
+                 "str | None": Optional[str]}
 
 
 class Backend(str, Enum):
@@ -68,8 +70,9 @@ def _config_parameters(exclude: tuple[str, ...]) -> list[inspect.Parameter]:
         if f.name in JSON_FIELDS:
             default = json.dumps(default)
         help_text = field_help()[f.name].replace("``", "'") + (" (JSON)" if f.name in JSON_FIELDS else "")
+        flags = [FLAGS[f.name]] if f.name in FLAGS else []
         parameters.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation,
-                                            default=typer.Option(default, help=help_text)))
+                                            default=typer.Option(default, *flags, help=help_text)))
     return parameters
 
 

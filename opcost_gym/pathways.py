@@ -13,7 +13,7 @@ from typing import Sequence
 
 __all__ = ["Pathway", "default_pathways", "COST_FORMS", "ops_rewards"]
 
-COST_FORMS = ("bonus", "penalty")
+COST_FORMS = ("bonus", "charge", "penalty")
 
 
 @dataclass(frozen=True)
@@ -79,12 +79,17 @@ def ops_rewards(pathways: Sequence[Pathway], cost_form: str) -> tuple[float, ...
     """The operation reward ``r_ops`` of each pathway.
 
     ``bonus`` (the paper's): 1 for the cheapest pathway down to 0 for the dearest, linear in energy
-    (0 for all when every energy is equal). ``penalty``: ``-energy / max_energy`` (0 when all are free).
+    (0 for all when every energy is equal). It is a living bonus: a gate that predicts until the
+    time limit collects it on every step. ``charge``: the bonus less 1, so 0 for the cheapest pathway
+    down to -1 for the dearest; predicting is free and no pathway pays for a longer episode.
+    ``penalty``: ``-energy / max_energy`` (0 when all are free).
     """
     energies = [p.energy_cost for p in pathways]
     low, high = min(energies), max(energies)
     if cost_form == "bonus":
         return tuple(0.0 if high == low else (high - e) / (high - low) for e in energies)
+    if cost_form == "charge":
+        return tuple(0.0 if high == low else (low - e) / (high - low) for e in energies)
     if cost_form == "penalty":
         return tuple(0.0 if high == 0 else -e / high for e in energies)
     raise ValueError(f"cost_form must be one of {COST_FORMS}, actual value: {cost_form!r}")

@@ -61,8 +61,10 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ``env_method``, or ``set_attr("lam", ...)`` on a Gymnasium vector env; SB3's
             ``VecEnv.set_attr`` sets it on the outermost wrapper instead, which ``OpCostMetrics``
             reports as an error).
-        cost_form: ``"bonus"`` (1 for the cheapest pathway down to 0 for the dearest, linear in
-            energy) or ``"penalty"`` (``-energy / max_energy``).
+        cost_form: ``"bonus"`` (the paper's: 1 for the cheapest pathway down to 0 for the dearest,
+            linear in energy; a living bonus), ``"charge"`` (the bonus less 1: predicting is free,
+            observing pays, and a longer episode earns nothing) or ``"penalty"``
+            (``-energy / max_energy``).
         delay_action: ``"repeat"`` or an action of the inner action space applied on delay ticks.
         masked_obs: ``"zeros"`` or ``"last"``.
 
@@ -161,7 +163,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     @property
     def cost_form(self) -> str:
-        """How pathways are rewarded (``"bonus"`` or ``"penalty"``), fixed at construction."""
+        """How pathways are rewarded (one of ``COST_FORMS``), fixed at construction."""
         return self._cost_form
 
     @cost_form.setter

@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import opcost_gym
 from opcost_gym import OpCostWrapper
-from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
+from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer, gae
 from tests.envs import TickEnv
 
@@ -521,3 +521,83 @@ def test_lam_set_through_sb3_set_attr_is_reported_as_an_error():
         model.learn(16, callback=OpCostMetrics())
     env.env_method("set_lam", 0.5)
     model.learn(16, callback=OpCostMetrics())
+
+
+def episode_end(**info) -> dict:
+    return {"infos": [info], "dones": [True]}
+
+
+def constrained(env, **kwargs) -> ConstrainedLam:
+    schedule = ConstrainedLam(after_success=None, window=2, lam_lr=0.1, **kwargs)
+    schedule.model = SimpleNamespace(get_env=lambda: env, logger=RecordingLogger())
+    schedule._on_training_start()
+    return schedule
+
+
+def feed_episodes(schedule, infos) -> None:
+    for info in infos:
+        schedule.locals = episode_end(**info)
+        schedule._on_step()
+    schedule._on_rollout_end()
+
+
+def test_constrained_lam_moves_towards_a_target_prediction_rate():
+    env = tick_vec_env(n_envs=1)
+    schedule = constrained(env, target_prediction=0.5, lam=0.2)
+    feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.1}}])
+    assert schedule.lam == 0.2  # half a window: no step yet
+    feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.3}}])
+    assert schedule.lam == pytest.approx(0.2 + 0.1 * (0.5 - 0.2))
+    assert env.env_method("get_wrapper_attr", "lam") == [pytest.approx(0.23)]
+    logged = schedule.model.logger.values
+    assert logged["opcost/constraint"] == pytest.approx(0.2) and logged["opcost/constraint_target"] == 0.5
+    feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.9}}] * 2)  # above the target: lam falls
+    assert schedule.lam == pytest.approx(0.23 - 0.1 * 0.4)
+
+
+def test_constrained_lam_grows_while_the_success_floor_holds_and_never_goes_negative():
+    env = tick_vec_env(n_envs=1)
+    schedule = constrained(env, min_success=0.8)
+    feed_episodes(schedule, [{"is_success": True}] * 2)
+    assert schedule.lam == pytest.approx(0.1 * 0.2)
+    feed_episodes(schedule, [{"is_success": False}] * 2)
+    assert schedule.lam == 0.0 and env.env_method("get_wrapper_attr", "lam") == [0.0]
+    with pytest.raises(ValueError, match=r"min_success needs an env that reports info\['is_success'\]"):
+        feed_episodes(schedule, [{"episode": {"r": 1.0, "l": 3}}])
+
+
+def test_constrained_lam_on_a_return_floor_is_scaled_by_the_floor():
+    schedule = constrained(tick_vec_env(n_envs=1), min_return=-20.0)
+    feed_episodes(schedule, [{"episode": {"r": -10.0, "l": 5}}, {"episode": {"r": -14.0, "l": 5}}])
+    assert schedule.lam == pytest.approx(0.1 * (-12.0 + 20.0) / 20.0)
+
+
+def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
+    env = tick_vec_env(n_envs=1)
+    schedule = ConstrainedLam(target_prediction=0.5, after_success=1.0, window=2, lam=0.3)
+    schedule.model = SimpleNamespace(get_env=lambda: env, logger=RecordingLogger())
+    schedule._on_training_start()
+    feed_episodes(schedule, [{"is_success": False, "opcost_episode": {"prediction_rate": 0.0}}] * 3)
+    assert schedule.switched_at is None and schedule.lam == 0.3 and env.env_method("get_wrapper_attr", "lam") == [0.0]
+    feed_episodes(schedule, [{"is_success": True, "opcost_episode": {"prediction_rate": 0.0}}] * 2)
+    assert schedule.switched_at is not None and env.env_method("get_wrapper_attr", "lam") == [0.3]
+    copy = ConstrainedLam(target_prediction=0.5, after_success=1.0, window=2)
+    copy.load_state(schedule.state())
+    assert copy.state() == schedule.state() == {"switched_at": schedule.switched_at, "outcomes": [1.0, 1.0],
+                                                "lam": 0.3, "measured": [0.0]}
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({}, r"give exactly one of \('target_prediction', 'min_success', 'min_return'\), actual: none"),
+        ({"target_prediction": 0.5, "min_success": 0.9}, r"actual: \['min_success', 'target_prediction'\]"),
+        ({"target_prediction": 1.0}, r"target_prediction must be a rate in \(0, 1\), actual value: 1.0"),
+        ({"min_success": 0.0}, r"min_success must be a rate in \(0, 1\)"),
+        ({"min_return": float("nan")}, "min_return must be a finite float, actual value: nan"),
+        ({"target_prediction": 0.5, "lam_lr": 0.0}, "lam_lr must be a finite float > 0"),
+    ],
+)
+def test_constrained_lam_bad_input(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ConstrainedLam(**kwargs)

@@ -55,8 +55,8 @@ def test_state_json_holds_the_clock_schedule_and_stage(tmp_path, monkeypatch):
     checkpoint = checkpoint_at(tmp_path, monkeypatch, tick_envs())
     checkpoint.save()
     state = json.loads((tmp_path / "checkpoints/state.json").read_text())
-    assert state == {"stage": 1, "num_timesteps": 40, "train_seconds": 5.0 + 3.0, "bonus_switched_at": 24,
-                     "bonus_outcomes": [1.0, 0.0], "stage_outcomes": [0.0, 1.0, 1.0]}
+    assert state == {"stage": 1, "num_timesteps": 40, "train_seconds": 5.0 + 3.0,
+                     "schedule": {"switched_at": 24, "outcomes": [1.0, 0.0]}, "stage_outcomes": [0.0, 1.0, 1.0]}
     assert (tmp_path / "checkpoints/model.zip").read_bytes() == b"model" and checkpoint.last == 40
     checkpoint.stop = None
     checkpoint.save(with_envs=False)

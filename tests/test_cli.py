@@ -1,5 +1,6 @@
 """The opcost command line end to end, on tiny budgets."""
 
+import csv
 import json
 import re
 import struct
@@ -82,7 +83,7 @@ def test_eval_json_matches_the_traces(trained_run):
 def test_plot_writes_the_figures(trained_run, tmp_path):
     result = invoke("plot", trained_run, "--out", tmp_path)
     assert result.exit_code == 0, result.output
-    assert png_size(tmp_path / "learning_curves.png") == (1500, 400)
+    assert png_size(tmp_path / "learning_curves.png") == (2000, 400)
     assert png_size(tmp_path / "run_obstacle_distance.png") == (700, 700)
     width, height = png_size(tmp_path / "run_episode_paths.png")
     assert (width, height) == (1200, 400)  # three episodes in one row
@@ -131,9 +132,11 @@ def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
     assert result.exit_code == 2 and "finished training" in result.output
 
 
-# the bonus switches on once a window of episodes has ended and ramps over 1000 steps, so a resume that
-# lost when it switched on, or the episodes of its window, trains on another lam
-BONUS = ["--lam", 0.5, "--bonus-after", 0, "--bonus-ramp", 1000]
+# the bonus switches on once a window of episodes has ended and ramps over 1000 steps (or is tuned by
+# dual ascent), so a resume that lost when it switched on, or the episodes of its window, or the tuned
+# lam, trains on another lam
+RAMPED = ["--lam", 0.5, "--bonus-after", 0, "--bonus-ramp", 1000]
+TUNED = ["--bonus-after", 0, "--cost-form", "charge", "--target-prediction", 0.9, "--lam-lr", 0.5, "--bonus-window", 2]
 
 
 def parameters_at_updates(monkeypatch) -> list[dict]:
@@ -149,16 +152,20 @@ def parameters_at_updates(monkeypatch) -> list[dict]:
     return seen
 
 
-@pytest.mark.parametrize("window", [2, 12])  # on this machine the bonus came on at step 8 and 130
-def test_a_resumed_run_makes_the_updates_of_an_uninterrupted_one(tmp_path, monkeypatch, window):
-    args = [ENV, "--steps", 160, "--checkpoint-every", 64, *TINY, *BONUS, "--bonus-window", window]
+@pytest.mark.parametrize(
+    "schedule",  # on this machine the bonus came on at step 8, 130 and 8
+    [[*RAMPED, "--bonus-window", 2], [*RAMPED, "--bonus-window", 12], TUNED],
+    ids=["ramped-on-early", "ramped-on-after-the-checkpoint", "tuned"],
+)
+def test_a_resumed_run_makes_the_updates_of_an_uninterrupted_one(tmp_path, monkeypatch, schedule):
+    args = [ENV, "--steps", 160, "--checkpoint-every", 64, *TINY, *schedule]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     assert invoke("train", *args, "--out", whole).exit_code == 0
     with monkeypatch.context() as patch:
         kill_at_update(patch, 4)  # the checkpoint is taken as the third rollout starts, at step 64
         assert invoke("train", *args, "--out", killed).exit_code != 0
     state = json.loads((killed / "checkpoints/state.json").read_text())
-    assert state["num_timesteps"] == 64 and len(state["bonus_outcomes"]) > 0
+    assert state["num_timesteps"] == 64 and len(state["schedule"]["outcomes"]) > 0
     saved = OpCostPPO.load(killed / "checkpoints/model.zip").policy.state_dict()
 
     with monkeypatch.context() as patch:
@@ -198,7 +205,7 @@ def test_curriculum_stage_then_final_env_survives_a_kill(tmp_path, monkeypatch):
     assert (run / "monitor/stage0/0.monitor.csv").is_file() and (run / "monitor/0.monitor.csv").is_file()
     result = invoke("plot", run, "--out", tmp_path / "figures")
     assert result.exit_code == 0, result.output
-    assert png_size(tmp_path / "figures" / "learning_curves.png") == (1500, 400)
+    assert png_size(tmp_path / "figures" / "learning_curves.png") == (2000, 400)
 
 
 def test_curriculum_never_solved_stays_in_its_stage(tmp_path):
@@ -304,7 +311,7 @@ def test_demo_trains_evaluates_and_plots(tmp_path):
     assert result.exit_code == 0, result.output
     for lam in DEMO_LAMS:
         assert (out / f"lam{lam:g}_seed0" / "eval.json").is_file()
-    assert png_size(out / "figures" / "learning_curves.png") == (1500, 400)
+    assert png_size(out / "figures" / "learning_curves.png") == (2000, 400)
     assert "figure:" in result.output and (out / "sweep.md").is_file()
     again = invoke("demo", "--steps", 32, "--episodes", 2, "--out", out)  # replaces the earlier demo
     assert again.exit_code == 0, again.output
@@ -394,3 +401,78 @@ def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
     result = invoke("train", ENV, "--out", tmp_path / "run")
     assert result.exit_code == 1 and isinstance(result.exception, ValueError)
     assert "error:" not in result.output
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--target-prediction", 0.5, "--min-success", 0.9), "set at most one of ('target_prediction', 'min_success', 'min_return')"),
+        (("--target-prediction", 1.5), "target_prediction must be a rate in (0, 1), actual value: 1.5"),
+        (("--min-success", 0), "min_success must be a rate in (0, 1), actual value: 0"),
+        (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp does not apply when lam is tuned by dual ascent"),
+        (("--target-prediction", 0.5, "--lam-lr", 0), "lam_lr must be a finite number > 0, actual value: 0"),
+    ],
+)
+def test_constrained_mode_bad_input(args, message):
+    result = invoke("train", ENV, *args)
+    assert result.exit_code == 2 and message in result.output
+
+
+def test_target_prediction_run_logs_lam_and_its_constraint(tmp_path):
+    run = tmp_path / "budget"
+    result = invoke("train", ENV, "--steps", 96, *TINY, "--cost-form", "charge", "--target-prediction", 0.9,
+                    "--lam-lr", 0.5, "--bonus-window", 2, "--out", run)
+    assert result.exit_code == 0, result.output
+    with open(run / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    lams = [float(row["opcost/lam"]) for row in rows]
+    constrained = [row for row in rows if row.get("opcost/constraint")]
+    assert lams[-1] > 0 and constrained  # lam rose from 0 towards predicting 0.9 of the steps
+    assert all(float(row["opcost/constraint_target"]) == 0.9 for row in constrained)
+
+
+@pytest.fixture(scope="module")
+def base_run(tmp_path_factory) -> Path:
+    """A finished lam = 0 run, evaluated (success 0 on this budget: forks below need --bonus-after 0)."""
+    run = tmp_path_factory.mktemp("base") / "lam0"
+    assert invoke("train", ENV, "--steps", 32, *TINY, "--out", run).exit_code == 0
+    assert invoke("eval", run, "--episodes", 2).exit_code == 0
+    return run
+
+
+def test_a_fork_starts_from_the_base_policy_with_the_trade_off_on(base_run, tmp_path, monkeypatch):
+    fork = tmp_path / "fork"
+    with monkeypatch.context() as patch:
+        updates = parameters_at_updates(patch)
+        result = invoke("train", ENV, "--steps", 32, *TINY, "--from", base_run, "--bonus-after", 0, "--lam", 0.5,
+                        "--cost-form", "charge", "--out", fork)
+    assert result.exit_code == 0, result.output
+    base = OpCostPPO.load(base_run / "model.zip").policy.state_dict()
+    assert all(th.equal(updates[0][key], value) for key, value in base.items())
+    assert json.loads((fork / "config.json").read_text())["config"]["fork_from"] == str(base_run)
+    assert json.loads((fork / "run.json").read_text())["bonus_switched_at"] == 0
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--from", "no/such/run"), "no/such/run is not a run folder"),
+        (("--from", "{trained}"), "it trained with a trade-off on; fork a lam = 0 run"),
+        (("--from", "{base}", "--bonus-after", 0.9), "it is not solved (success 0.0 in its eval.json, below 0.9)"),
+        (("--from", "{base}", "--bonus-after", 0, "--hidden-size", 32), "its hidden_size differ from this run's"),
+        (("--from", "{base}", "--curriculum", '[{"size": 5}]'), "a fork starts from a solved run: it takes no curriculum"),
+    ],
+)
+def test_forks_that_are_refused(args, message, base_run, trained_run, tmp_path):
+    args = [str(a).replace("{base}", str(base_run)).replace("{trained}", str(trained_run)) for a in args]
+    result = invoke("train", ENV, *TINY, *args, "--out", tmp_path / "fork")
+    assert result.exit_code == 2 and message in " ".join(result.output.split())
+    assert not (tmp_path / "fork").exists()
+
+
+def test_a_fork_of_an_unfinished_run_is_refused(base_run, tmp_path):
+    unfinished = tmp_path / "unfinished"
+    unfinished.mkdir()
+    (unfinished / "config.json").write_text((base_run / "config.json").read_text())
+    result = invoke("train", ENV, *TINY, "--from", unfinished, "--out", tmp_path / "fork")
+    assert result.exit_code == 2 and "it has not finished training" in result.output

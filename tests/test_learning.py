@@ -7,7 +7,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import opcost_gym
 from opcost_gym.experiment import episode_steps
-from opcost_gym.sb3 import BonusSchedule, OpCostPolicy, OpCostPPO
+from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO
 
 
 def evaluate(model, env_id: str, episodes: int = 20) -> tuple[float, float]:
@@ -34,3 +34,21 @@ def test_bonus_after_success_teaches_prediction_where_it_suffices():
     print(f"bonus on at step {schedule.switched_at}: success {success:.2f}, prediction rate {prediction_rate:.2f}")
     assert success >= 0.95
     assert prediction_rate >= 0.5
+
+
+@pytest.mark.slow
+def test_target_prediction_settles_lam_at_the_budget():
+    # On Empty-5x5 predicting is cheap to learn: dual ascent must find the lam that predicts half the steps.
+    env_id = "MiniGrid-Empty-5x5-v0"
+    env = make_vec_env(lambda: opcost_gym.make(env_id, cost_form="charge"), n_envs=8, seed=0)
+    model = OpCostPPO(OpCostPolicy, env, n_steps=64, batch_size=256, learning_rate=5e-4, seed=0,
+                      policy_kwargs=dict(hidden_size=64))
+    schedule = ConstrainedLam(target_prediction=0.5, lam_lr=0.2, after_success=0.9, window=50)
+    model.learn(60_000, callback=[schedule, OpCostMetrics()])
+    assert schedule.switched_at is not None
+    rolling = float(np.mean(schedule.measured))
+    success, _ = evaluate(model, env_id)
+    print(f"switched on at step {schedule.switched_at}: lam {schedule.lam:.3f}, rolling prediction rate "
+          f"{rolling:.2f}, success {success:.2f}")
+    assert abs(rolling - 0.5) <= 0.1
+    assert success >= 0.9

@@ -94,18 +94,21 @@ def test_episode_ending_inside_a_delay(flag):
     }
 
 
-def test_bonus_and_penalty_rewards():
+def test_bonus_charge_and_penalty_rewards():
     pathways = [
         Pathway("observe", 1, 4.0, True),
         Pathway("glance", 1, 2.0, True),
         Pathway("predict", 1, 1.0, False),
     ]
-    bonus = tick_env(pathways=pathways, lam=0.5)
-    penalty = tick_env(pathways=pathways, lam=0.5, cost_form="penalty")
-    expected_bonus = [0.0, 2.0 / 3.0, 1.0]
-    expected_penalty = [-1.0, -0.5, -0.25]
+    forms = {
+        "bonus": [0.0, 2.0 / 3.0, 1.0],
+        "charge": [-1.0, -1.0 / 3.0, 0.0],
+        "penalty": [-1.0, -0.5, -0.25],
+    }
+    envs = {form: tick_env(pathways=pathways, lam=0.5, cost_form=form) for form in forms}
     for op in range(3):
-        for env, expected in ((bonus, expected_bonus), (penalty, expected_penalty)):
+        for form, expected in forms.items():
+            env = envs[form]
             _, reward, _, _, info = env.step([op, 0])
             assert info["reward_ops"] == pytest.approx(expected[op])
             assert reward == pytest.approx(info["reward_ext"] + 0.5 * info["reward_ops"])
@@ -166,7 +169,7 @@ BAD_ARGUMENTS = [
     ({"k": 0}, ValueError, "k must be an integer >= 1"),
     ({"lam": math.nan}, ValueError, "lam must be a finite float"),
     ({"lam": "high"}, ValueError, "lam must be a finite float"),
-    ({"cost_form": "tax"}, ValueError, "cost_form must be one of ('bonus', 'penalty')"),
+    ({"cost_form": "tax"}, ValueError, "cost_form must be one of ('bonus', 'charge', 'penalty')"),
     ({"masked_obs": "noise"}, ValueError, "masked_obs must be one of ('zeros', 'last')"),
     ({"delay_action": 7}, ValueError, "delay_action must be 'repeat' or an action of the inner action space"),
     ({"delay_action": "stay"}, ValueError, "delay_action must be 'repeat' or an action of the inner action space"),
@@ -396,3 +399,43 @@ def test_cost_form_is_fixed_at_construction():
         env.cost_form = "bonus"
     _, _, _, _, info = env.step([PREDICT, 0])
     assert env.cost_form == "penalty" and info["reward_ops"] == -0.5
+
+
+class SolveOrWait(gym.Env):
+    """Action 1 solves the task (reward 1, terminated); action 0 waits (reward 0) until the time limit."""
+
+    observation_space = spaces.Box(0.0, 1.0, (1,), np.float32)
+    action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(1, np.float32), float(action == 1), action == 1, False, {}
+
+
+def gate_return(cost_form: str, lam: float, actions, gamma: float = 0.99, limit: int = 100) -> float:
+    """The gate stream's discounted return of repeating ``actions`` from reset, as ``OpCostPPO`` sees
+    it: a time-limit truncation is bootstrapped with the value of going on forever the same way."""
+    env = gym.wrappers.TimeLimit(OpCostWrapper(SolveOrWait(), lam=lam, cost_form=cost_form), limit)
+    env.reset(seed=0)
+    total, discount = 0.0, 1.0
+    while True:
+        _, reward, terminated, truncated, info = env.step(actions)
+        total += discount * reward
+        discount *= gamma
+        if terminated:
+            return total
+        if truncated:
+            return total + discount * reward / (1 - gamma)
+
+
+@pytest.mark.parametrize("lam", [0.005, 0.02, 0.1, 0.5])
+def test_only_the_bonus_pays_the_gate_for_waiting_until_the_time_limit(lam):
+    solve, wait = [OBSERVE, 1], [PREDICT, 0]
+    # the paper's bonus: waiting is worth lam / (1 - gamma) = 100 lam, solving at once 1 + lam * 0
+    assert gate_return("bonus", lam, wait) == pytest.approx(100 * lam)
+    assert gate_return("bonus", lam, solve) == 1.0
+    for form in ("charge", "penalty"):
+        assert gate_return(form, lam, wait) <= 0.0 < gate_return(form, lam, solve) == pytest.approx(1.0 - lam), form

@@ -3,8 +3,9 @@
 A checkpoint is taken between two rollouts and holds, in the run's ``checkpoints/``:
 
 * ``model.zip``: the parameters, the optimizer's state and the last observation and recurrent state;
-* ``state.json``: the step count, the training clock, the bonus schedule (when it switched on and
-  its window of outcomes) and the curriculum (stage, when each passed, the stage's window);
+* ``state.json``: the step count, the training clock, the bonus schedule (when it switched on, its
+  window of outcomes and, tuned by dual ascent, its ``lam``) and the curriculum (stage, when each
+  passed, the stage's window);
 * ``resume.pkl``: the random generators (torch, numpy, ``random``) and each env's state, episodes in
   progress included.
 
@@ -71,8 +72,7 @@ class Checkpoint(BaseCallback):
         self.state.update(
             num_timesteps=self.model.num_timesteps,
             train_seconds=self.train_seconds(),
-            bonus_switched_at=self.schedule.switched_at,
-            bonus_outcomes=list(self.schedule.outcomes),
+            schedule=self.schedule.state(),
             stage_outcomes=list(self.stop.outcomes) if self.stop is not None else [],
         )
         self.run.write_state(self.state)

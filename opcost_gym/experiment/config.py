@@ -22,7 +22,7 @@ import gymnasium as gym
 
 import opcost_gym
 from opcost_gym.pathways import COST_FORMS
-from opcost_gym.sb3.callbacks import BONUS_METRICS
+from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS
 from opcost_gym.wrappers import RandomGate
 
 __all__ = ["TrainConfig", "make_env", "field_help", "package_versions", "ALGOS"]
@@ -55,6 +55,15 @@ class TrainConfig:
     """Episodes averaged for ``bonus_after`` and ``curriculum_after``."""
     bonus_ramp: int = 0
     """Env steps over which ``lam`` rises once switched on."""
+    target_prediction: float | None = None
+    """Tune ``lam`` by dual ascent, once switched on, until the prediction rate settles here (an
+    energy budget in (0, 1)); use with a ``charge`` or ``penalty`` cost form."""
+    min_success: float | None = None
+    """Tune ``lam`` by dual ascent to predict as much as a success rate of at least this allows."""
+    min_return: float | None = None
+    """As ``min_success``, on the episode return, for envs without a success flag."""
+    lam_lr: float = 0.05
+    """Step size of the dual ascent on ``lam``, per rollout."""
     k: int = 2
     """Cost of observing relative to predicting."""
     asynchronous: bool = False
@@ -93,6 +102,9 @@ class TrainConfig:
     until the mean ``bonus_metric`` of ``bonus_window`` episodes reaches ``curriculum_after``."""
     curriculum_after: float = 0.8
     """The mean ``bonus_metric`` over ``bonus_window`` episodes that ends a curriculum stage."""
+    fork_from: str | None = None
+    """A finished, solved ``lam = 0`` run of the same env whose policy this run starts from, with the
+    trade-off on from the first step (the paper's protocol without training the base again)."""
 
     def __post_init__(self):
         if self.env_id not in gym.registry:
@@ -125,6 +137,21 @@ class TrainConfig:
             raise ValueError(f"curriculum_after must be a finite number, actual value: {self.curriculum_after!r}")
         if self.bonus_metric == "success" and not 0 <= self.curriculum_after <= 1:
             raise ValueError(f"curriculum_after must be a success rate in [0, 1], actual value: {self.curriculum_after!r}")
+        constraints = [name for name in CONSTRAINTS if getattr(self, name) is not None]
+        if len(constraints) > 1:
+            raise ValueError(f"set at most one of {CONSTRAINTS}, actual: {constraints}")
+        for name in ("target_prediction", "min_success"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and 0 < value < 1):
+                raise ValueError(f"{name} must be a rate in (0, 1), actual value: {value!r}")
+        if self.min_return is not None and not (isinstance(self.min_return, (int, float)) and math.isfinite(self.min_return)):
+            raise ValueError(f"min_return must be a finite number, actual value: {self.min_return!r}")
+        if not isinstance(self.lam_lr, (int, float)) or not math.isfinite(self.lam_lr) or self.lam_lr <= 0:
+            raise ValueError(f"lam_lr must be a finite number > 0, actual value: {self.lam_lr!r}")
+        if self.fork_from is not None and self.curriculum:
+            raise ValueError("a fork starts from a solved run: it takes no curriculum")
+        if constraints and self.bonus_ramp:
+            raise ValueError("bonus_ramp does not apply when lam is tuned by dual ascent; leave it at 0")
         if self.bonus_ramp < 0:
             raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
 

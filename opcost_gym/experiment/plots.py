@@ -1,7 +1,7 @@
 """Figures like the paper's, drawn from run folders and their traces.
 
-* ``learning_curves``: extrinsic return, success and prediction rate over training, a line per run
-  coloured by ``lam`` (paper 3.3, 3.5, 3.7).
+* ``learning_curves``: extrinsic return, success and prediction rate and ``lam`` over training, a
+  line per run coloured by ``lam`` (paper 3.3, 3.5, 3.7).
 * ``obstacle_distance``: distance to the nearest obstacle when observing vs predicting, and the
   prediction rate by distance (3.2).
 * ``episode_paths``: episode paths on the rendered grid, cells coloured observe / predict / both (3.6).
@@ -50,14 +50,16 @@ def _save(fig, path: Path) -> Path:
 
 
 def learning_curves(runs: list[Path], path: Path) -> Path:
-    """Return, success rate and prediction rate over training steps, one line per run; dotted lines
-    mark where a curriculum run moved to its next stage."""
+    """Return, success rate, prediction rate and ``lam`` over training steps, one line per run; dotted
+    lines mark where a curriculum run moved to its next stage. The ``lam`` panel shows when the bonus
+    came on and, where dual ascent tunes it, how it settled."""
     panels = [
         ("opcost/episode_return_ext", "extrinsic return"),
         ("rollout/success_rate", "success rate"),
         ("opcost/prediction_rate", "prediction rate"),
+        ("opcost/lam", "λ"),
     ]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4))
     lams = sorted({RunFolder(run).read_config().lam for run in runs})
     colours = dict(zip(lams, plt.cm.viridis(np.linspace(0, 0.9, len(lams)))))
     for run in runs:

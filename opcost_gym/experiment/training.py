@@ -1,6 +1,7 @@
 """Training runs: ``train`` a config into a run folder, or resume a killed one exactly.
 
-* ``train``: trains a new run into an empty folder, or resumes one from its last checkpoint.
+* ``train``: trains a new run into an empty folder (from scratch, or forked from a solved run), or
+  resumes one from its last checkpoint.
 * ``load_model``: the trained (or latest checkpointed) model of a run.
 
 A curriculum (``TrainConfig.curriculum``) trains on easier envs first: each stage's ``env_kwargs``
@@ -21,7 +22,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from opcost_gym.experiment.checkpoint import Checkpoint, restore
 from opcost_gym.experiment.config import TrainConfig, make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
-from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
+from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
+from opcost_gym.sb3.callbacks import CONSTRAINTS
 
 __all__ = ["train", "load_model", "ALGO_CLASSES"]
 
@@ -47,15 +49,14 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
         config = run.read_config()
         state = run.read_state()
     else:
+        source = _fork_source(config) if config.fork_from is not None else None
         run.create(config)
-        state = {"num_timesteps": 0, "bonus_switched_at": None}
+        state = {"num_timesteps": 0}
     state.setdefault("stage", 0)
     state.setdefault("stages_passed_at", [])
 
-    schedule = BonusSchedule(config.lam, after_success=config.bonus_after, window=config.bonus_window,
-                             ramp_steps=config.bonus_ramp, metric=config.bonus_metric)
-    schedule.switched_at = state["bonus_switched_at"]
-    schedule.outcomes.extend(state.get("bonus_outcomes", []))
+    schedule = _schedule(config)
+    schedule.load_state(state.get("schedule", {}))
     checkpoint = Checkpoint(run, config.checkpoint_every, state, schedule)
     stages = config.stages()
     model = load_model(run) if resume else None
@@ -67,6 +68,8 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
         stop = None if final else StopWhenSolved(config.curriculum_after, config.bonus_window, config.bonus_metric)
         if model is None:
             model = ALGO_CLASSES[config.algo](OpCostPolicy, env, **_algo_kwargs(config))
+            if source is not None:
+                model.policy.load_state_dict(source.policy.state_dict())
             model.set_logger(_logger(run, "progress.csv"))
         elif resuming:
             model.set_env(env, force_reset=not restore(run, env))
@@ -95,6 +98,37 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
         summary.update(stages_passed_at=state["stages_passed_at"], final_stage_reached=final)
     run.write_summary(summary)
     return model
+
+
+def _fork_source(config: TrainConfig):
+    """The model a fork starts from; ``RunError`` unless it is a finished ``lam = 0`` run of the same env
+    and architecture whose ``eval.json`` shows it solved (success at least ``bonus_after``, or 0.8)."""
+    source = RunFolder(config.fork_from)
+    source_config = source.read_config()
+    if not source.model_file.is_file():
+        raise RunError(f"cannot fork {source}: it has not finished training")
+    if source_config.lam != 0 or any(getattr(source_config, name) is not None for name in CONSTRAINTS):
+        raise RunError(f"cannot fork {source}: it trained with a trade-off on; fork a lam = 0 run")
+    same = ("env_id", "algo", "hidden_size", "update_rule", "env_kwargs")
+    differing = [name for name in same if getattr(source_config, name) != getattr(config, name)]
+    if differing:
+        raise RunError(f"cannot fork {source}: its {', '.join(differing)} differ from this run's")
+    success = source.read_eval().get("success", {}).get("mean")
+    threshold = 0.8 if config.bonus_after is None else config.bonus_after
+    if success is None or success < threshold:
+        raise RunError(f"cannot fork {source}: it is not solved (success {success} in its eval.json, below {threshold})")
+    return load_model(source)
+
+
+def _schedule(config: TrainConfig) -> BonusSchedule:
+    """The paper's bonus schedule, or ``lam`` tuned by dual ascent where the config sets a constraint;
+    a fork's is on from the first step."""
+    after = None if config.fork_from is not None else config.bonus_after
+    common = dict(after_success=after, window=config.bonus_window, metric=config.bonus_metric)
+    constraints = {name: getattr(config, name) for name in CONSTRAINTS if getattr(config, name) is not None}
+    if constraints:
+        return ConstrainedLam(**constraints, lam_lr=config.lam_lr, lam=config.lam, **common)
+    return BonusSchedule(config.lam, ramp_steps=config.bonus_ramp, **common)
 
 
 def _stage_envs(run: RunFolder, stages: list[TrainConfig], stage: int, seed: int, append: bool) -> DummyVecEnv:

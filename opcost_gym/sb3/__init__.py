@@ -1,7 +1,7 @@
 """The Stable-Baselines3 agent: ``OpCostPolicy``, two-stream ``OpCostPPO`` and its callbacks."""
 
-from opcost_gym.sb3.callbacks import BonusSchedule, OpCostMetrics, StopWhenSolved
+from opcost_gym.sb3.callbacks import BonusSchedule, ConstrainedLam, OpCostMetrics, StopWhenSolved
 from opcost_gym.sb3.policy import OpCostPolicy
 from opcost_gym.sb3.ppo import OpCostPPO
 
-__all__ = ["OpCostPolicy", "OpCostPPO", "BonusSchedule", "OpCostMetrics", "StopWhenSolved"]
+__all__ = ["OpCostPolicy", "OpCostPPO", "BonusSchedule", "ConstrainedLam", "OpCostMetrics", "StopWhenSolved"]

@@ -2,17 +2,20 @@
 
 * ``OpCostMetrics``: logs prediction rate, ``lam``, energy per episode and encoder calls per step.
 * ``BonusSchedule``: keeps ``lam = 0`` until the agent solves the task, then switches it on.
+* ``ConstrainedLam``: the same wait, then ``lam`` tuned by dual ascent to a target prediction rate
+  or a floor on success or return.
 * ``StopWhenSolved``: ends ``learn()`` once the agent solves the task (a curriculum stage's end).
 """
 
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-__all__ = ["OpCostMetrics", "BonusSchedule", "StopWhenSolved", "BONUS_METRICS"]
+__all__ = ["OpCostMetrics", "BonusSchedule", "ConstrainedLam", "StopWhenSolved", "BONUS_METRICS", "CONSTRAINTS"]
 
 BONUS_METRICS = ("success", "return")
 
@@ -169,6 +172,103 @@ class BonusSchedule(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         self.logger.record("opcost/bonus_active", float(self.switched_at is not None))
+
+    def state(self) -> dict[str, Any]:
+        """What a checkpoint keeps of the schedule."""
+        return {"switched_at": self.switched_at, "outcomes": list(self.outcomes)}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.switched_at = state.get("switched_at")
+        self.outcomes.extend(state.get("outcomes", []))
+
+
+CONSTRAINTS = ("target_prediction", "min_success", "min_return")
+
+
+class ConstrainedLam(BonusSchedule):
+    """Waits, as ``BonusSchedule`` does, until the agent solves the task, then tunes ``lam`` by dual
+    ascent (as PPO-Lagrangian tunes its multiplier) to hold one constraint, given as exactly one of:
+
+    * ``target_prediction=p`` (an energy budget): ``lam += lam_lr * (p - rate)``, until the mean
+      prediction rate of the last ``window`` episodes settles at ``p``;
+    * ``min_success=s``: ``lam += lam_lr * (success - s)``, so ``lam`` grows while the success rate of
+      the last ``window`` episodes holds at ``s`` or above, and shrinks when it falls below;
+    * ``min_return=r``, the same on the episode return, scaled by ``max(|r|, 1)``, for envs without
+      a success flag.
+
+    ``lam`` starts at ``lam`` when the schedule switches on, moves once per rollout (once a full window
+    of episodes has ended since the switch) and never goes below 0. It suits a cost form where a
+    larger ``lam`` makes observing dearer (``charge`` or ``penalty``). Logged: ``opcost/constraint``
+    (the measured rate, success or return) and ``opcost/constraint_target``.
+    """
+
+    def __init__(
+        self,
+        *,
+        target_prediction: float | None = None,
+        min_success: float | None = None,
+        min_return: float | None = None,
+        lam_lr: float = 0.05,
+        lam: float = 0.0,
+        after_success: float | None = 0.8,
+        window: int = 100,
+        metric: str = "success",
+        verbose: int = 0,
+    ):
+        super().__init__(lam, after_success=after_success, window=window, metric=metric, verbose=verbose)
+        given = {name: value for name, value in zip(CONSTRAINTS, (target_prediction, min_success, min_return))
+                 if value is not None}
+        if len(given) != 1:
+            raise ValueError(f"give exactly one of {CONSTRAINTS}, actual: {sorted(given) or 'none'}")
+        (self.constraint, self.target), = given.items()
+        if self.constraint == "min_return" and not np.isfinite(self.target):
+            raise ValueError(f"min_return must be a finite float, actual value: {self.target!r}")
+        if self.constraint != "min_return" and not 0 < self.target < 1:
+            raise ValueError(f"{self.constraint} must be a rate in (0, 1), actual value: {self.target!r}")
+        if not np.isfinite(lam_lr) or lam_lr <= 0:
+            raise ValueError(f"lam_lr must be a finite float > 0, actual value: {lam_lr!r}")
+        self.lam_lr = float(lam_lr)
+        self.measured: deque[float] = deque(maxlen=window)
+
+    def _on_step(self) -> bool:
+        super()._on_step()
+        if self.switched_at is None:
+            return True
+        for info, done in zip(self.locals["infos"], self.locals["dones"]):
+            if done:
+                self.measured.append(self._measure(info))
+        return True
+
+    def _measure(self, info: dict[str, Any]) -> float:
+        if self.constraint == "target_prediction":
+            return float(info["opcost_episode"]["prediction_rate"])
+        if self.constraint == "min_success":
+            if "is_success" not in info:
+                raise ValueError("min_success needs an env that reports info['is_success']; give min_return instead")
+            return float(info["is_success"])
+        return float(info["episode"]["r"])
+
+    def _on_rollout_end(self) -> None:
+        super()._on_rollout_end()
+        if self.switched_at is None or len(self.measured) < self.measured.maxlen:
+            return
+        measured = float(np.mean(self.measured))
+        if self.constraint == "target_prediction":
+            error = self.target - measured
+        else:
+            error = (measured - self.target) / max(abs(self.target), 1.0)
+        self.lam = max(0.0, self.lam + self.lam_lr * error)
+        self._apply()
+        self.logger.record("opcost/constraint", measured)
+        self.logger.record("opcost/constraint_target", self.target)
+
+    def state(self) -> dict[str, Any]:
+        return {**super().state(), "lam": self.lam, "measured": list(self.measured)}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        super().load_state(state)
+        self.lam = state.get("lam", self.lam)
+        self.measured.extend(state.get("measured", []))
 
 
 class StopWhenSolved(BaseCallback):
