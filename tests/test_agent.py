@@ -151,14 +151,16 @@ def test_gae_matches_a_hand_computation():
     rewards = np.array([[1.0], [0.0], [2.0]], dtype=np.float32)
     values = np.array([[0.5], [1.0], [0.2]], dtype=np.float32)
     starts = np.array([[1.0], [0.0], [1.0]], dtype=np.float32)  # a new episode begins at step 2
-    gamma, lam = 0.9, 0.5
+    discounts = np.array([[0.81], [0.9], [0.9]], dtype=np.float32)  # step 0 spent two ticks of gamma 0.9
+    lam = 0.5
     last_values, dones = np.array([4.0], dtype=np.float32), np.array([False])
-    delta2 = 2.0 + gamma * 4.0 - 0.2
+    delta2 = 2.0 + 0.9 * 4.0 - 0.2
     delta1 = 0.0 + 0.0 - 1.0  # step 2 starts an episode: no bootstrap across it
-    delta0 = 1.0 + gamma * 1.0 - 0.5
+    delta0 = 1.0 + 0.81 * 1.0 - 0.5
     adv2, adv1 = delta2, delta1
-    adv0 = delta0 + gamma * lam * adv1
-    np.testing.assert_allclose(gae(rewards, values, starts, last_values, dones, gamma, lam)[:, 0], [adv0, adv1, adv2], rtol=1e-6)
+    adv0 = delta0 + 0.81 * lam * adv1
+    advantages = gae(rewards, values, starts, last_values, dones, discounts, lam)[:, 0]
+    np.testing.assert_allclose(advantages, [adv0, adv1, adv2], rtol=1e-6)
 
 
 def test_two_stream_buffer_returns_and_advantages():
@@ -172,7 +174,7 @@ def test_two_stream_buffer_returns_and_advantages():
     for step, (reward, reward_ext) in enumerate([(1.5, 1.0), (2.5, 2.0)]):
         buffer.add(obs, np.array([[1, 0]]), np.array([reward]), np.array([step == 0]), th.tensor([0.1]), th.tensor([-1.0]),
                    lstm_states=RNNStates(*states), ext_reward=np.array([reward_ext]), ext_value=th.tensor([0.3]),
-                   gate_log_prob=th.tensor([-0.4]), actor_log_prob=th.tensor([-0.6]))
+                   gate_log_prob=th.tensor([-0.4]), actor_log_prob=th.tensor([-0.6]), discount=np.array([0.5]))
     buffer.compute_returns_and_advantage(th.tensor([1.0]), np.array([True]), th.tensor([2.0]))
     np.testing.assert_allclose(buffer.returns[:, 0], [1.5 + 0.5 * 2.5, 2.5])
     np.testing.assert_allclose(buffer.ext_returns[:, 0], [1.0 + 0.5 * 2.0, 2.0])
@@ -286,6 +288,17 @@ def test_bonus_schedule_waits_for_success_then_ramps():
     assert env.env_method("get_wrapper_attr", "lam") == [pytest.approx(0.5)]
     schedule.feed([False] * 10)
     assert env.env_method("get_wrapper_attr", "lam") == [1.0]
+
+
+def test_bonus_schedule_releases_a_held_gate_at_the_end_of_the_switching_rollout():
+    env = tick_vec_env(n_envs=1)
+    schedule = _Infos(lam=1.0, after_success=1.0, window=1)
+    schedule.model = SimpleNamespace(get_env=lambda: env, logger=RecordingLogger(), gate_held=True)
+    schedule._on_training_start()
+    schedule.feed([True])
+    assert schedule.switched_at is not None and schedule.model.gate_held  # mid-rollout: still held
+    schedule._on_rollout_end()
+    assert not schedule.model.gate_held
 
 
 def test_bonus_schedule_defaults_logs_and_announces_the_switch(capsys):
@@ -513,10 +526,10 @@ def test_policy_needs_the_wrappers_multidiscrete_action_space():
 
 
 def test_lam_set_through_sb3_set_attr_is_reported_as_an_error():
-    env = make_vec_env(lambda: OpCostWrapper(TickEnv(terminate_at=7)), n_envs=2)
+    env = make_vec_env(lambda: OpCostWrapper(TickEnv(terminate_at=7)), n_envs=1)
     model = OpCostPPO(OpCostPolicy, env, policy_kwargs=dict(hidden_size=8), **SMALL)
     env.set_attr("lam", 0.5)  # lands on the Monitor around each OpCostWrapper
-    assert env.env_method("get_wrapper_attr", "_lam") == [0.0, 0.0]
+    assert env.env_method("get_wrapper_attr", "_lam") == [0.0]
     with pytest.raises(ValueError, match=r"report lam=0.5 but apply lam=0.0: .*env_method\('set_lam', value\)"):
         model.learn(16, callback=OpCostMetrics())
     env.env_method("set_lam", 0.5)

@@ -107,7 +107,7 @@ def test_restore_without_env_states_keeps_the_envs(tmp_path, monkeypatch):
     checkpoint.save(with_envs=False)
     fresh = tick_envs()
     fresh.reset()
-    assert not restore(RunFolder(tmp_path), fresh)
+    assert restore(RunFolder(tmp_path), fresh) is False
     assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [0, 0]
 
 
@@ -119,7 +119,7 @@ def test_restore_refuses_env_states_of_another_count(tmp_path, monkeypatch, n_en
     checkpoint_at(tmp_path, monkeypatch, envs).save()
     other = make_vec_env(lambda: OpCostWrapper(TickEnv()), n_envs=n_envs, seed=0)
     other.reset()
-    assert not restore(RunFolder(tmp_path), other)
+    assert restore(RunFolder(tmp_path), other) is False
 
 
 def test_envs_that_lose_their_state_when_pickled_start_new_episodes(tmp_path, monkeypatch):
@@ -131,5 +131,12 @@ def test_envs_that_lose_their_state_when_pickled_start_new_episodes(tmp_path, mo
         assert pickle.load(file)["envs"] is not None  # they pickle, but the copies cannot go on
     fresh = tick_envs(ForgetfulTickEnv)
     fresh.reset()
-    assert not restore(RunFolder(tmp_path), fresh)
+    assert restore(RunFolder(tmp_path), fresh) is False
     assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [0, 0]
+
+
+def test_the_clock_of_a_new_run_starts_at_zero(tmp_path, monkeypatch):
+    clock = iter([50.0, 52.5])
+    monkeypatch.setattr("opcost_gym.experiment.checkpoint.time.perf_counter", lambda: next(clock))
+    checkpoint = Checkpoint(RunFolder(tmp_path), every=10, state={}, schedule=BonusSchedule(lam=0.5))
+    assert checkpoint.train_seconds() == 2.5

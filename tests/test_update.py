@@ -10,7 +10,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from opcost_gym import OpCostWrapper
-from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
+from opcost_gym.sb3 import BonusSchedule, OpCostPolicy, OpCostPPO
 from opcost_gym.sb3.policy import StreamOutputs
 from opcost_gym.sb3.ppo import TwoStreamSamples, clipped_surrogate, two_stream_loss
 from tests.envs import TickEnv
@@ -246,14 +246,14 @@ def collected_model(**kwargs) -> OpCostPPO:
 
 
 def test_train_logs_each_term_and_counts_its_updates():
-    model = collected_model(clip_range=0.3)
+    model = collected_model(clip_range=lambda progress_remaining: 0.3 + 0.1 * progress_remaining)
     steps = counting_steps(model)
     np.random.seed(0)
     model.train()
     logged = model.logger.name_to_value
     assert len(steps) == 3 * 2 and model._n_updates == 3
     assert logged["train/n_updates"] == 3 and model.logger.name_to_excluded["train/n_updates"] == ("tensorboard",)
-    assert logged["train/clip_range"] == 0.3
+    assert logged["train/clip_range"] == 0.3  # the schedule read at the end of training
     assert 0 <= logged["train/approx_kl"] < 0.05 and logged["train/actor_clip_fraction"] <= 1.0
     for key in ("loss", "actor_policy_loss", "gate_policy_loss", "actor_value_loss", "gate_value_loss",
                 "actor_entropy", "gate_entropy", "gate_clip_fraction", "prediction_loss"):
@@ -268,11 +268,40 @@ def test_train_stops_at_the_target_kl(target_kl, updates):
     steps = counting_steps(model)
     model.train()
     assert len(steps) == updates and model._n_updates == (1 if updates == 1 else 3)
+    assert model.logger.name_to_value["train/n_updates"] == model._n_updates  # logged after an early stop too
 
 
 def test_buffer_and_model_share_gamma_and_gae_lambda():
     model = tick_model([OpCostWrapper(TickEnv()), OpCostWrapper(TickEnv())], gamma=0.8, gae_lambda=0.6)
     assert (model.rollout_buffer.gamma, model.rollout_buffer.gae_lambda) == (0.8, 0.6)
     assert model.gate_ent_coef == 0.05 and model.prediction_coef == 0.0
-    positional = OpCostPPO(OpCostPolicy, model.env, 3e-4, n_steps=8, batch_size=16, device="cpu")
-    assert positional.learning_rate == 3e-4
+    positional = OpCostPPO(OpCostPolicy, model.env, 1e-3, n_steps=8, batch_size=16, device="cpu")
+    assert positional.learning_rate == 1e-3
+
+
+def test_a_step_of_several_ticks_is_discounted_by_gamma_to_the_ticks():
+    # observing takes 3 ticks: env 0 truncates one tick into its second step, env 1 terminates two in
+    wrappers = [OpCostWrapper(env, lam=0.5, k=3, asynchronous=True) for env in (TickEnv(truncate_at=4),
+                                                                               TickEnv(terminate_at=5))]
+    model = tick_model(wrappers, n_steps=2, batch_size=4, gamma=GAMMA, gae_lambda=1.0)
+    pin_heads(model.policy, 0, GATE_V, EXT_V)
+    model.n_epochs = 0
+    model.learn(4)
+    buffer = model.rollout_buffer
+    np.testing.assert_allclose(buffer.discounts, [[GAMMA**3, GAMMA**3], [GAMMA, GAMMA**2]], rtol=1e-6)
+    np.testing.assert_allclose(buffer.returns[0], [6 + GAMMA**3 * (4 + GAMMA * GATE_V), 6 + GAMMA**3 * 9], rtol=1e-6)
+    np.testing.assert_allclose(buffer.ext_returns[0], [6 + GAMMA**3 * (4 + GAMMA * EXT_V), 6 + GAMMA**3 * 9],
+                               rtol=1e-6)
+
+
+def test_a_held_gate_observes_and_is_not_trained_until_released():
+    model = tick_model([OpCostWrapper(TickEnv(terminate_at=5)), OpCostWrapper(TickEnv(truncate_at=3))], hold_gate=True)
+    before = copy.deepcopy(model.policy.state_dict())
+    model.learn(16)
+    after = copy.deepcopy(model.policy.state_dict())
+    assert model.gate_held and (model.rollout_buffer.actions[..., 0] == 0).all()
+    assert all(th.equal(after[key], before[key]) for key in after if key.startswith("gate_net"))
+    assert not all(th.equal(after[key], before[key]) for key in after if key.startswith("actor_net"))
+    model.learn(16, callback=BonusSchedule(lam=0.5, after_success=None), reset_num_timesteps=False)
+    assert not model.gate_held and (model.rollout_buffer.actions[..., 0] == 1).any()
+    assert not all(th.equal(model.policy.state_dict()[key], after[key]) for key in after if key.startswith("gate_net"))

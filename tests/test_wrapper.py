@@ -264,8 +264,22 @@ def test_random_gate_overrides_the_pathway():
     assert [again.step([OBSERVE, 1])[4]["observed"] for _ in range(400)] == observed
     with pytest.raises(ValueError, match=r"predict_probability must lie in \[0, 1\]"):
         RandomGate(OpCostWrapper(TickEnv()), predict_probability=1.5)
-    with pytest.raises(ValueError, match="observes=False"):
+    with pytest.raises(ValueError, match="^RandomGate needs a pathway with observes=False to predict with$"):
         RandomGate(OpCostWrapper(TickEnv(), pathways=[Pathway("a", 1, 1.0, True), Pathway("b", 1, 2.0, True)]), 0.5)
+    with pytest.raises(TypeError, match=r"^RandomGate needs an OpCostWrapper with a MultiDiscrete action space, "
+                                        r"actual: Dict"):
+        RandomGate(OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,)))), 0.5)
+
+
+@pytest.mark.parametrize("probability, observed", [(0.0, True), (1.0, False)])
+def test_random_gate_at_the_ends_of_its_range(probability, observed):
+    from opcost_gym import RandomGate
+
+    env = RandomGate(OpCostWrapper(gym.make("CartPole-v1")), predict_probability=probability)
+    env.reset(seed=0)
+    assert all(env.step([1 - int(observed), 0])[4]["observed"] == observed for _ in range(5))
+    rebuilt = gym.make(env.spec)
+    assert rebuilt.get_wrapper_attr("predict_probability") == probability
 
 
 def test_masked_observation_last_starts_from_the_reset_observation():

@@ -57,7 +57,8 @@ class TrainConfig:
     """Env steps over which ``lam`` rises once switched on."""
     target_prediction: float | None = None
     """Tune ``lam`` by dual ascent, once switched on, until the prediction rate settles here (an
-    energy budget in (0, 1)); use with a ``charge`` or ``penalty`` cost form."""
+    energy budget in (0, 1): ``lam`` stays 0 where the agent predicts more already); use with a
+    ``charge`` or ``penalty`` cost form."""
     min_success: float | None = None
     """Tune ``lam`` by dual ascent to predict as much as a success rate of at least this allows."""
     min_return: float | None = None
@@ -89,6 +90,8 @@ class TrainConfig:
     prediction_coef: float = 0.0
     """Weight of ``OpCostPPO``'s latent-prediction loss (the predictor learns ``phi`` of the next
     observation); 0 trains the predictor through the return only, as the paper does."""
+    hold_gate: bool = False
+    """Observe on every step, and leave the gate untrained, until the bonus comes on (``opcost-ppo``)."""
     hidden_size: int = 128
     """Size of the recurrent state and of the encoder's latent."""
     update_rule: str = "replace"
@@ -129,6 +132,8 @@ class TrainConfig:
             raise ValueError(f"bonus_after must be a success rate in [0, 1], actual value: {self.bonus_after!r}")
         if self.random_gate is not None and not 0 <= self.random_gate <= 1:
             raise ValueError(f"random_gate must be a probability in [0, 1], actual value: {self.random_gate!r}")
+        if self.hold_gate and self.algo != "opcost-ppo":
+            raise ValueError("hold_gate needs algo='opcost-ppo'")
         if self.prediction_coef and (self.algo != "opcost-ppo" or self.update_rule != "replace"):
             raise ValueError("prediction_coef needs algo='opcost-ppo' and update_rule='replace'")
         if not isinstance(self.curriculum, list) or not all(isinstance(stage, dict) for stage in self.curriculum):

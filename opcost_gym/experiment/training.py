@@ -161,5 +161,6 @@ def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
         policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule),
     )
     if config.algo == "opcost-ppo":
-        kwargs.update(gate_ent_coef=config.gate_ent_coef, prediction_coef=config.prediction_coef)
+        kwargs.update(gate_ent_coef=config.gate_ent_coef, prediction_coef=config.prediction_coef,
+                      hold_gate=config.hold_gate)
     return kwargs

@@ -113,7 +113,8 @@ class BonusSchedule(BaseCallback):
     (``metric="return"``, from the ``Monitor``'s ``info["episode"]``). ``after_success=None`` starts it
     at once. It then rises linearly to ``lam`` over ``ramp_steps`` env steps. ``lam`` is set on every
     env through ``env_method("set_lam", ...)``; ``opcost/bonus_active`` is logged and ``switched_at``
-    holds the step it came on.
+    holds the step it came on. A held gate (``OpCostPPO(hold_gate=True)``) is released at the end
+    of the rollout in which ``lam`` came on.
     """
 
     def __init__(
@@ -146,6 +147,13 @@ class BonusSchedule(BaseCallback):
         if self.after_success is None and self.switched_at is None:
             self.switched_at = self.num_timesteps
         self._apply()
+        self._release_gate()
+
+    def _release_gate(self) -> None:
+        """Lets a held gate (``OpCostPPO(hold_gate=True)``) choose, once ``lam`` is on; called between
+        rollouts, so that no rollout mixes a held gate with a free one."""
+        if self.switched_at is not None and getattr(self.model, "gate_held", False):
+            self.model.gate_held = False
 
     def current_lam(self) -> float:
         """The ``lam`` the schedule wants now."""
@@ -172,6 +180,7 @@ class BonusSchedule(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         self.logger.record("opcost/bonus_active", float(self.switched_at is not None))
+        self._release_gate()
 
     def state(self) -> dict[str, Any]:
         """What a checkpoint keeps of the schedule."""
@@ -190,7 +199,9 @@ class ConstrainedLam(BonusSchedule):
     ascent (as PPO-Lagrangian tunes its multiplier) to hold one constraint, given as exactly one of:
 
     * ``target_prediction=p`` (an energy budget): ``lam += lam_lr * (p - rate)``, until the mean
-      prediction rate of the last ``window`` episodes settles at ``p``;
+      prediction rate of the last ``window`` episodes settles at ``p``; where the agent predicts
+      more than ``p`` at ``lam = 0`` already, ``lam`` stays at 0 (the budget holds: ``lam`` never
+      turns into a reward for observing, which would pay for longer episodes);
     * ``min_success=s``: ``lam += lam_lr * (success - s)``, so ``lam`` grows while the success rate of
       the last ``window`` episodes holds at ``s`` or above, and shrinks when it falls below;
     * ``min_return=r``, the same on the episode return, scaled by ``max(|r|, 1)``, for envs without

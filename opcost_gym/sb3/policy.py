@@ -265,11 +265,15 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         latent, _, _ = self.unroll(obs, hidden, episode_starts)
         return self.value_net(latent).flatten(), self.ext_value_net(latent).flatten()
 
-    def forward_streams(self, obs, hidden: th.Tensor, episode_starts: th.Tensor) -> RolloutStep:
-        """One rollout step: actions, both streams' values and log-probabilities, the new hidden state."""
+    def forward_streams(self, obs, hidden: th.Tensor, episode_starts: th.Tensor, held_pathway: int | None = None
+                        ) -> RolloutStep:
+        """One rollout step: actions, both streams' values and log-probabilities, the new hidden state.
+        ``held_pathway`` replaces the gate's choice in every action."""
         latent, new_hidden, _ = self.unroll(obs, hidden, episode_starts, count=True)
         distribution = self._distribution(latent)
         actions = distribution.get_actions()
+        if held_pathway is not None:
+            actions[:, 0] = held_pathway
         gate_log_prob, actor_log_prob = self._split_log_prob(distribution, actions)
         return RolloutStep(
             actions=actions,

@@ -1,5 +1,8 @@
 """Two-stream PPO: the actor learns from ``reward_ext``, the gate from ``reward_ext + lam * reward_ops``.
 
+A step that spends ``c`` env ticks (an asynchronous pathway) is discounted by ``gamma ** c`` in
+both streams, as in a semi-MDP.
+
 * ``gae``: generalised advantage estimation over a rollout, for either stream.
 * ``TwoStreamRolloutBuffer``: sb3-contrib's recurrent Dict buffer plus the actor stream and per-head
   log-probabilities.
@@ -30,11 +33,12 @@ def gae(
     episode_starts: np.ndarray,
     last_values: np.ndarray,
     dones: np.ndarray,
-    gamma: float,
+    discounts: np.ndarray,
     gae_lambda: float,
 ) -> np.ndarray:
-    """Advantages ``(steps, n_envs)`` by GAE, as in SB3's ``RolloutBuffer``; ``episode_starts[t]``
-    marks that step ``t`` begins an episode, ``dones`` that the step after the rollout does."""
+    """Advantages ``(steps, n_envs)`` by GAE, as in SB3's ``RolloutBuffer`` but with a discount per
+    step (``gamma ** ticks`` for a step of several env ticks); ``episode_starts[t]`` marks that step
+    ``t`` begins an episode, ``dones`` that the step after the rollout does."""
     advantages = np.zeros_like(rewards)
     last_gae = np.zeros_like(last_values)
     for step in reversed(range(len(rewards))):
@@ -42,8 +46,8 @@ def gae(
             next_non_terminal, next_values = 1.0 - dones.astype(np.float32), last_values
         else:
             next_non_terminal, next_values = 1.0 - episode_starts[step + 1], values[step + 1]
-        delta = rewards[step] + gamma * next_values * next_non_terminal - values[step]
-        last_gae = delta + gamma * gae_lambda * next_non_terminal * last_gae
+        delta = rewards[step] + discounts[step] * next_values * next_non_terminal - values[step]
+        last_gae = delta + discounts[step] * gae_lambda * next_non_terminal * last_gae
         advantages[step] = last_gae
     return advantages
 
@@ -66,16 +70,18 @@ class TwoStreamSamples(NamedTuple):
 
 class TwoStreamRolloutBuffer(RecurrentDictRolloutBuffer):
     """The base arrays (``rewards``, ``values``, ``returns``, ``advantages``) hold the gate stream; the
-    ``ext_*`` arrays the actor stream."""
+    ``ext_*`` arrays the actor stream; ``discounts`` each step's ``gamma ** ticks``, for both."""
 
-    STREAM_ARRAYS = ("ext_rewards", "ext_values", "ext_returns", "ext_advantages", "gate_log_probs", "actor_log_probs")
+    STREAM_ARRAYS = ("ext_rewards", "ext_values", "ext_returns", "ext_advantages", "gate_log_probs", "actor_log_probs",
+                     "discounts")
 
     def reset(self):
         super().reset()
         for name in self.STREAM_ARRAYS:
             setattr(self, name, np.zeros((self.buffer_size, self.n_envs), dtype=np.float32))
 
-    def add(self, *args, ext_reward, ext_value, gate_log_prob, actor_log_prob, **kwargs) -> None:
+    def add(self, *args, ext_reward, ext_value, gate_log_prob, actor_log_prob, discount, **kwargs) -> None:
+        self.discounts[self.pos] = discount
         self.ext_rewards[self.pos] = ext_reward
         self.ext_values[self.pos] = ext_value.cpu().numpy()
         self.gate_log_probs[self.pos] = gate_log_prob.cpu().numpy()
@@ -88,7 +94,8 @@ class TwoStreamRolloutBuffer(RecurrentDictRolloutBuffer):
             ("ext_", self.ext_rewards, self.ext_values, last_ext_values),
         ):
             advantages = gae(
-                rewards, values, self.episode_starts, last.cpu().numpy().flatten(), dones, self.gamma, self.gae_lambda
+                rewards, values, self.episode_starts, last.cpu().numpy().flatten(), dones, self.discounts,
+                self.gae_lambda,
             )
             setattr(self, f"{prefix}advantages", advantages)
             setattr(self, f"{prefix}returns", advantages + values)
@@ -143,12 +150,14 @@ def two_stream_loss(
     ent_coef: float,
     gate_ent_coef: float,
     prediction_coef: float,
+    train_gate: bool = True,
 ) -> dict[str, th.Tensor]:
     """The loss of one minibatch and its terms, keyed as logged under ``train/``.
 
     The actor is clipped on its own log-probability with the actor stream's advantages, the gate on
     its own with the gate stream's; ``value_net`` is fitted to the gate stream's returns and
-    ``ext_value_net`` to the actor stream's. ``approx_kl`` is of the joint action."""
+    ``ext_value_net`` to the actor stream's. Without ``train_gate`` (a held gate) the gate's policy
+    and entropy terms are left out of the loss. ``approx_kl`` is of the joint action."""
     mask = data.mask > 1e-8
     actor_loss, actor_clip = clipped_surrogate(
         out.actor_log_prob, data.old_actor_log_prob, data.ext_advantages, mask, clip_range, normalize_advantage
@@ -162,12 +171,12 @@ def two_stream_loss(
     gate_entropy = _masked_mean(out.gate_entropy, mask)
     loss = (
         actor_loss
-        + gate_loss
         + vf_coef * (gate_value_loss + actor_value_loss)
         - ent_coef * actor_entropy
-        - gate_ent_coef * gate_entropy
         + prediction_coef * out.prediction_loss
     )
+    if train_gate:
+        loss = loss + gate_loss - gate_ent_coef * gate_entropy
     with th.no_grad():
         log_ratio = out.gate_log_prob + out.actor_log_prob - data.old_log_prob
         approx_kl = _masked_mean((th.exp(log_ratio) - 1) - log_ratio, mask)
@@ -194,7 +203,9 @@ class OpCostPPO(RecurrentPPO):
     gate's from the env's reward (``reward_ext + lam * reward_ops``) and ``value_net``. Each head is
     clipped on its own log-probability ratio. ``ent_coef`` weighs the actor's entropy and
     ``gate_ent_coef`` the gate's (at 0.05 by default: with less, the gate settles on observing
-    before a bonus can move it). ``prediction_coef`` weighs the optional latent-prediction loss
+    before a bonus can move it). With ``hold_gate`` the gate starts held: every action observes
+    (the first observing pathway) and the gate is not trained, until ``gate_held`` is set False, as
+    ``BonusSchedule`` does once the task is solved. ``prediction_coef`` weighs the optional latent-prediction loss
     (replace rule only; off by default, as the paper trains the predictor through return only).
     Other arguments are ``RecurrentPPO``'s; pass ``OpCostMetrics()`` to ``learn`` to log the
     ``opcost/`` metrics, as for any SB3 algorithm.
@@ -206,7 +217,8 @@ class OpCostPPO(RecurrentPPO):
         >>> model = model.learn(32, callback=OpCostMetrics())
     """
 
-    def __init__(self, policy, env, *args, gate_ent_coef: float = 0.05, prediction_coef: float = 0.0, **kwargs):
+    def __init__(self, policy, env, *args, gate_ent_coef: float = 0.05, prediction_coef: float = 0.0,
+                 hold_gate: bool = False, **kwargs):
         for name, value in (("gate_ent_coef", gate_ent_coef), ("prediction_coef", prediction_coef)):
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite float >= 0, actual value: {value!r}")
@@ -214,6 +226,7 @@ class OpCostPPO(RecurrentPPO):
             raise ValueError("clip_range_vf must be None: OpCostPPO does not clip its value heads")
         self.gate_ent_coef = float(gate_ent_coef)
         self.prediction_coef = float(prediction_coef)
+        self.gate_held = bool(hold_gate)
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -233,6 +246,10 @@ class OpCostPPO(RecurrentPPO):
             n_envs=self.n_envs,
         )
 
+    def _observing_pathway(self) -> int:
+        pathways = self.env.env_method("get_wrapper_attr", "pathways", indices=[0])[0]
+        return next(i for i, pathway in enumerate(pathways) if pathway.observes)
+
     def collect_rollouts(self, env, callback, rollout_buffer: TwoStreamRolloutBuffer, n_rollout_steps: int) -> bool:
         self.policy.set_training_mode(False)
         rollout_buffer.reset()
@@ -242,7 +259,8 @@ class OpCostPPO(RecurrentPPO):
             with th.no_grad():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)
                 episode_starts = th.tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
-                step = self.policy.forward_streams(obs_tensor, hidden, episode_starts)
+                step = self.policy.forward_streams(obs_tensor, hidden, episode_starts,
+                                                   held_pathway=self._observing_pathway() if self.gate_held else None)
             hidden = step.hidden
             actions = step.actions.cpu().numpy()
             new_obs, rewards, dones, infos = env.step(actions)
@@ -252,6 +270,7 @@ class OpCostPPO(RecurrentPPO):
                 return False
             self._update_info_buffer(infos, dones)
             ext_rewards = np.array([info["reward_ext"] for info in infos], dtype=np.float32)
+            discounts = self.gamma ** np.array([info["ticks"] for info in infos], dtype=np.float32)
             for idx, done in enumerate(dones):
                 if done and infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated"):
                     terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
@@ -259,8 +278,8 @@ class OpCostPPO(RecurrentPPO):
                         gate_value, ext_value = self.policy.stream_values(
                             terminal_obs, hidden[:, idx : idx + 1].contiguous(), th.zeros(1, device=self.device)
                         )
-                    rewards[idx] += self.gamma * gate_value.item()
-                    ext_rewards[idx] += self.gamma * ext_value.item()
+                    rewards[idx] += discounts[idx] * gate_value.item()
+                    ext_rewards[idx] += discounts[idx] * ext_value.item()
             rollout_buffer.add(
                 self._last_obs,
                 actions,
@@ -273,6 +292,7 @@ class OpCostPPO(RecurrentPPO):
                 ext_value=step.ext_values,
                 gate_log_prob=step.gate_log_prob,
                 actor_log_prob=step.actor_log_prob,
+                discount=discounts,
             )
             self._last_obs = new_obs
             self._last_episode_starts = dones
@@ -302,7 +322,7 @@ class OpCostPPO(RecurrentPPO):
                 terms = two_stream_loss(
                     out, data, clip_range=clip_range, normalize_advantage=self.normalize_advantage,
                     vf_coef=self.vf_coef, ent_coef=self.ent_coef, gate_ent_coef=self.gate_ent_coef,
-                    prediction_coef=self.prediction_coef,
+                    prediction_coef=self.prediction_coef, train_gate=not self.gate_held,
                 )
                 for key, value in terms.items():
                     logs[key].append(value.item())
