@@ -270,7 +270,8 @@ class OpCostPPO(RecurrentPPO):
                 return False
             self._update_info_buffer(infos, dones)
             ext_rewards = np.array([info["reward_ext"] for info in infos], dtype=np.float32)
-            discounts = self.gamma ** np.array([info["ticks"] for info in infos], dtype=np.float32)
+            # in float64, so that a one-tick step bootstraps with gamma exactly as SB3 does
+            discounts = self.gamma ** np.array([info["ticks"] for info in infos], dtype=np.float64)
             for idx, done in enumerate(dones):
                 if done and infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated"):
                     terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
