@@ -575,7 +575,7 @@ def test_constrained_lam_grows_while_the_success_floor_holds_and_never_goes_nega
     assert schedule.lam == pytest.approx(0.1 * 0.2)
     feed_episodes(schedule, [{"is_success": False}] * 2)
     assert schedule.lam == 0.0 and env.env_method("get_wrapper_attr", "lam") == [0.0]
-    with pytest.raises(ValueError, match=r"min_success needs an env that reports info\['is_success'\]"):
+    with pytest.raises(ValueError, match=r"^min_success needs an env that reports info\['is_success'\]; give min_return instead$"):
         feed_episodes(schedule, [{"episode": {"r": 1.0, "l": 3}}])
 
 
@@ -614,3 +614,17 @@ def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
 def test_constrained_lam_bad_input(kwargs, message):
     with pytest.raises(ValueError, match=message):
         ConstrainedLam(**kwargs)
+
+
+def test_constrained_lam_defaults_and_what_it_passes_on(capsys):
+    default = ConstrainedLam(target_prediction=0.5)
+    assert (default.lam_lr, default.after_success, default.outcomes.maxlen, default.verbose) == (0.05, 0.8, 100, 0)
+    assert default.measured.maxlen == 100 and default.lam == 0.0
+    env = tick_vec_env(n_envs=1)
+    schedule = ConstrainedLam(min_return=5.0, after_success=4.0, window=1, metric="return", verbose=1)
+    schedule.model = SimpleNamespace(get_env=lambda: env, logger=RecordingLogger())
+    schedule._on_training_start()
+    schedule.num_timesteps = 7
+    feed_episodes(schedule, [{"episode": {"r": 4.5, "l": 1}}])  # a return of 4.5 passes after_success=4
+    assert schedule.metric == "return" and schedule.switched_at == 7
+    assert capsys.readouterr().out == "BonusSchedule: lam switched on at step 7\n"

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The gate's objective on Dynamic-Obstacles across seeds: forks of each seed's solved lam = 0 run
+# (trained with the gate held at observe, benchmarks/results/dynamic_obstacles_seeds/hold_gate/),
+# 50k steps each, evaluated on 100 episodes. Two runs at a time; a finished run is not redone.
+#   bash benchmarks/reproduce/objective_seeds.sh
+set -uo pipefail
+cd "$(dirname "$0")/../.."
+BASES=benchmarks/results/dynamic_obstacles_seeds/hold_gate
+OUT=benchmarks/results/dynamic_obstacles_seeds/forks
+ENV_ID=OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0
+declare -A FORMS=(
+  [bonus_lam0.015]="--cost-form bonus --lam 0.015"
+  [bonus_lam0.02]="--cost-form bonus --lam 0.02"
+  [charge_lam0.02]="--cost-form charge --lam 0.02"
+  [charge_lam0.05]="--cost-form charge --lam 0.05"
+  [charge_target0.5]="--cost-form charge --target-prediction 0.5"
+  [charge_minsuccess0.95]="--cost-form charge --min-success 0.95"
+)
+jobs_list() {
+  for name in "${!FORMS[@]}"; do
+    for seed in 0 1 2 3 4; do
+      echo "$name $seed"
+    done
+  done
+}
+run_one() {
+  local name=$1 seed=$2 run="$OUT/$1/seed$2"
+  [ -f "$run/eval.json" ] && return 0
+  rm -rf "$run"
+  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/lam0_seed$seed" --seed "$seed" --steps 50000 \
+    --n-envs 16 ${FORMS[$name]} --out "$run" > /dev/null 2> "/tmp/fork_${name}_$seed.err" || { tail -1 "/tmp/fork_${name}_$seed.err"; return 0; }
+  .venv/bin/opcost eval "$run" --episodes 100
+}
+export -f run_one
+export OUT BASES ENV_ID
+export FORMS_DUMP="$(declare -p FORMS)"
+jobs_list | xargs -P 2 -L 1 bash -c 'eval "$FORMS_DUMP"; run_one $0 $1'
