@@ -60,7 +60,7 @@ def base_table() -> list[str]:
 
 
 def fork_table() -> list[str]:
-    lines = ["| objective | seeds | success: mean (worst) | prediction rate: mean (worst) | per seed (success @ prediction) | final λ |",
+    lines = ["| objective | seeds | success: mean (worst) | prediction rate: mean (lowest) | per seed (success @ prediction) | final λ |",
              "|---|---|---|---|---|---|"]
     for group in sorted((SEEDS / "forks").glob("*")):
         rows = seed_rows(group)
