@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
