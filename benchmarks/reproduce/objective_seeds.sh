@@ -14,6 +14,7 @@ declare -A FORMS=(
   [charge_lam0.02]="--cost-form charge --lam 0.02"
   [charge_lam0.05]="--cost-form charge --lam 0.05"
   [charge_target0.5]="--cost-form charge --target-prediction 0.5"
+  [charge_target0.5_damped]="--cost-form charge --target-prediction 0.5 --lam-lr 0.01 --bonus-window 20"
   [charge_minsuccess0.95]="--cost-form charge --min-success 0.95"
 )
 jobs_list() {

@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 from opcost_gym.experiment.config import make_env  # noqa: E402
 from opcost_gym.experiment.evaluation import prediction_rate_by, read_traces  # noqa: E402
 from opcost_gym.experiment.run_folder import RunError, RunFolder  # noqa: E402
+from opcost_gym.sb3.callbacks import CONSTRAINTS  # noqa: E402
 
 __all__ = ["learning_curves", "obstacle_distance", "episode_paths", "mean_frames", "plot_runs", "DPI"]
 
@@ -65,7 +66,10 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
     for run in runs:
         config = RunFolder(run).read_config()
         rows = _progress_rows(run)
-        label = f"{run.name}: λ={config.lam:g}, seed {config.seed}, {config.algo}"
+        tuned = [f"{name.replace('_', ' ')} {getattr(config, name):g}" for name in CONSTRAINTS
+                 if getattr(config, name) is not None]
+        objective = f"λ tuned to {tuned[0]}" if tuned else f"λ={config.lam:g}"
+        label = f"{run.name}: {objective}, seed {config.seed}, {config.algo}"
         for ax, (key, _) in zip(axes, panels):
             points = [(row["time/total_timesteps"], row[key]) for row in rows if key in row]
             if points:
