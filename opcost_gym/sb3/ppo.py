@@ -255,12 +255,12 @@ class OpCostPPO(RecurrentPPO):
         rollout_buffer.reset()
         callback.on_rollout_start()
         hidden = self._last_lstm_states.pi[0]
+        held_pathway = self._observing_pathway() if self.gate_held else None  # a hold lasts whole rollouts
         for _ in range(n_rollout_steps):
             with th.no_grad():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)
                 episode_starts = th.tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
-                step = self.policy.forward_streams(obs_tensor, hidden, episode_starts,
-                                                   held_pathway=self._observing_pathway() if self.gate_held else None)
+                step = self.policy.forward_streams(obs_tensor, hidden, episode_starts, held_pathway=held_pathway)
             hidden = step.hidden
             actions = step.actions.cpu().numpy()
             new_obs, rewards, dones, infos = env.step(actions)
