@@ -45,11 +45,13 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
     """Trains ``config`` into the run folder ``out``, or with ``resume`` continues the run there from
     its last checkpoint (``config`` is then read from the folder). Returns the trained model."""
     run = RunFolder(out)
+    source = None  # the solved run a fork starts from
     if resume:
         config = run.read_config()
         state = run.read_state()
     else:
-        source = _fork_source(config) if config.fork_from is not None else None
+        if config.fork_from is not None:
+            source = _fork_source(config)
         run.create(config)
         state = {"num_timesteps": 0}
     state.setdefault("stage", 0)
