@@ -65,7 +65,9 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             linear in energy; a living bonus), ``"charge"`` (the bonus less 1: predicting is free,
             observing pays, and a longer episode earns nothing) or ``"penalty"``
             (``-energy / max_energy``).
-        delay_action: ``"repeat"`` or an action of the inner action space applied on delay ticks.
+        delay_action: what the env does on delay ticks: ``"repeat"`` the step's action, ``"wait"``
+            (the env's ``wait_action``, an action that lets the world tick while the agent stands;
+            the MiniGrid presets have one and use it) or an action of the inner action space.
         masked_obs: ``"zeros"`` or ``"last"``.
 
     Example:
@@ -114,11 +116,17 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         inner_action_space = env.action_space
         if isinstance(delay_action, str) and delay_action == "repeat":
             self._delay_action = None
+        elif isinstance(delay_action, str) and delay_action == "wait":
+            try:
+                self._delay_action = env.get_wrapper_attr("wait_action")
+            except AttributeError:
+                raise ValueError("delay_action='wait' needs an env with a wait_action (the MiniGrid presets have "
+                                 "one); give 'repeat' or an action of the inner action space") from None
         elif inner_action_space.contains(delay_action):
             self._delay_action = delay_action
         else:
             raise ValueError(
-                f"delay_action must be 'repeat' or an action of the inner action space {inner_action_space}, "
+                f"delay_action must be 'repeat', 'wait' or an action of the inner action space {inner_action_space}, "
                 f"actual value: {delay_action!r}"
             )
 

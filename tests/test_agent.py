@@ -301,6 +301,16 @@ def test_bonus_schedule_releases_a_held_gate_at_the_end_of_the_switching_rollout
     assert not schedule.model.gate_held
 
 
+def test_a_schedule_at_lam_0_keeps_a_held_gate_held_and_a_constraint_releases_it():
+    env = tick_vec_env(n_envs=1)
+    for schedule, released in ((_Infos(lam=0.0, after_success=None), False),
+                               (ConstrainedLam(target_prediction=0.5, after_success=None), True)):
+        schedule.model = SimpleNamespace(get_env=lambda: env, logger=RecordingLogger(), gate_held=True)
+        schedule._on_training_start()
+        schedule._on_rollout_end()
+        assert schedule.switched_at == 0 and schedule.model.gate_held is not released
+
+
 def test_bonus_schedule_defaults_logs_and_announces_the_switch(capsys):
     default = BonusSchedule(lam=1.0)
     assert default.after_success == 0.8 and default.outcomes.maxlen == 100 and default.verbose == 0

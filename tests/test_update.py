@@ -9,7 +9,7 @@ import torch as th
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from opcost_gym import OpCostWrapper
+from opcost_gym import OpCostWrapper, Pathway
 from opcost_gym.sb3 import BonusSchedule, OpCostPolicy, OpCostPPO
 from opcost_gym.sb3.policy import StreamOutputs
 from opcost_gym.sb3.ppo import TwoStreamSamples, clipped_surrogate, two_stream_loss
@@ -292,6 +292,25 @@ def test_a_step_of_several_ticks_is_discounted_by_gamma_to_the_ticks():
     np.testing.assert_allclose(buffer.returns[0], [6 + GAMMA**3 * (4 + GAMMA * GATE_V), 6 + GAMMA**3 * 9], rtol=1e-6)
     np.testing.assert_allclose(buffer.ext_returns[0], [6 + GAMMA**3 * (4 + GAMMA * EXT_V), 6 + GAMMA**3 * 9],
                                rtol=1e-6)
+
+
+def test_a_held_gate_holds_in_predict_and_after_save_and_load(tmp_path):
+    predict_first = [Pathway("predict", 1, 1.0, False), Pathway("observe", 1, 2.0, True)]
+    model = tick_model([OpCostWrapper(TickEnv(terminate_at=5), pathways=predict_first) for _ in range(2)],
+                       hold_gate=True)
+    assert model.observing_pathway == 1
+    obs = model.env.reset()
+    for held in (model, OpCostPPO.load(_saved(model, tmp_path))):
+        actions = np.stack([held.predict(obs, episode_start=np.ones(2, bool))[0] for _ in range(20)])
+        assert (actions[..., 0] == 1).all()
+    model.gate_held = False
+    actions = np.stack([model.predict(obs, episode_start=np.ones(2, bool))[0] for _ in range(20)])
+    assert (actions[..., 0] == 0).any()
+
+
+def _saved(model, folder):
+    model.save(folder / "model.zip")
+    return folder / "model.zip"
 
 
 def test_a_held_gate_observes_and_is_not_trained_until_released():

@@ -171,8 +171,9 @@ BAD_ARGUMENTS = [
     ({"lam": "high"}, ValueError, "lam must be a finite float"),
     ({"cost_form": "tax"}, ValueError, "cost_form must be one of ('bonus', 'charge', 'penalty')"),
     ({"masked_obs": "noise"}, ValueError, "masked_obs must be one of ('zeros', 'last')"),
-    ({"delay_action": 7}, ValueError, "delay_action must be 'repeat' or an action of the inner action space"),
-    ({"delay_action": "stay"}, ValueError, "delay_action must be 'repeat' or an action of the inner action space"),
+    ({"delay_action": 7}, ValueError, "delay_action must be 'repeat', 'wait' or an action of the inner action space"),
+    ({"delay_action": "stay"}, ValueError, "delay_action must be 'repeat', 'wait' or an action of the inner action space"),
+    ({"delay_action": "wait"}, ValueError, "delay_action='wait' needs an env with a wait_action"),
 ]
 
 
@@ -250,6 +251,33 @@ def test_make_adapts_minigrid_ids():
     for action in (2, 2, 1, 2, 2):  # forward, forward, right, forward, forward reaches the goal
         _, _, terminated, _, info = env.step([1, action])
     assert terminated and info["is_success"] is True
+
+
+@pytest.mark.parametrize("env_id, delay_action, turns", [
+    ("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", "wait", 1),
+    ("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", "repeat", 3),
+    ("OpCost-MiniGrid-MultiRoom-N4-S5-v0", "wait", 1),
+])
+def test_minigrid_presets_stand_still_on_delay_ticks(env_id, delay_action, turns):
+    import opcost_gym  # noqa: F401
+
+    env = gym.make(env_id, k=3, asynchronous=True, delay_action=delay_action)
+    env.reset(seed=0)
+    world = env.unwrapped
+    direction, position = world.agent_dir, tuple(world.agent_pos)
+    _, _, _, _, info = env.step([OBSERVE, 0])  # observe (3 ticks) and turn left
+    assert info["ticks"] == 3 and world.step_count == 3
+    assert world.agent_dir == (direction - turns) % 4 and tuple(world.agent_pos) == position
+
+
+def test_dynamic_obstacles_move_while_the_agent_waits():
+    import opcost_gym  # noqa: F401
+
+    env = gym.make("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", k=8, asynchronous=True)
+    env.reset(seed=0)
+    obstacles = [tuple(obstacle.cur_pos) for obstacle in env.unwrapped.obstacles]
+    env.step([OBSERVE, 0])
+    assert [tuple(obstacle.cur_pos) for obstacle in env.unwrapped.obstacles] != obstacles
 
 
 def test_random_gate_overrides_the_pathway():

@@ -1,7 +1,7 @@
 """MiniGrid presets of the paper (sections 3.1 and 3.2).
 
-* ``MiniGridAdapter``: drops the ``mission`` text (SB3 cannot take it) and sets ``info["is_success"]``
-  at episode end (a positive terminal reward).
+* ``MiniGridAdapter``: drops the ``mission`` text (SB3 cannot take it), sets ``info["is_success"]``
+  at episode end (a positive terminal reward) and offers a ``wait_action`` for delay ticks.
 * ``ProgressReward``: adds a reward for every cell the agent gets nearer the goal.
 * ``dynamic_obstacles`` and ``multi_room``: the entry points of the registered ``OpCost-MiniGrid-*`` ids.
 """
@@ -12,6 +12,7 @@ from typing import Any
 
 import gymnasium as gym
 from gymnasium import spaces
+from minigrid.core.actions import Actions
 from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 
 from opcost_gym.wrappers import OpCostWrapper
@@ -20,7 +21,14 @@ __all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room
 
 
 class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """Drops the ``mission`` key and reports ``is_success`` on the last step of an episode."""
+    """Drops the ``mission`` key and reports ``is_success`` on the last step of an episode.
+
+    ``wait_action`` (MiniGrid's ``done``, outside a narrowed action space such as Dynamic-Obstacles'
+    three actions) is a tick in which the world moves and the agent stands: ``OpCostWrapper``'s
+    ``delay_action="wait"``.
+    """
+
+    wait_action = int(Actions.done)
 
     def __init__(self, env: gym.Env):
         gym.utils.RecordConstructorArgs.__init__(self)
@@ -33,10 +41,25 @@ class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         return {key: value for key, value in observation.items() if key != "mission"}
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)
+        if action == self.wait_action:
+            obs, reward, terminated, truncated, info = self._wait()
+        else:
+            obs, reward, terminated, truncated, info = super().step(action)
         if terminated or truncated:
             info = {**info, "is_success": bool(terminated and reward > 0)}
         return obs, reward, terminated, truncated, info
+
+
+    def _wait(self):
+        """MiniGrid's ``done`` does nothing but tick; an env with fewer actions would remap it, so its
+        action space is widened for this one step."""
+        minigrid_env = self.unwrapped
+        narrowed = minigrid_env.action_space
+        minigrid_env.action_space = spaces.Discrete(len(Actions))
+        try:
+            return super().step(self.wait_action)
+        finally:
+            minigrid_env.action_space = narrowed
 
 
 def goal_distance(env: gym.Env) -> int:
@@ -80,13 +103,16 @@ def dynamic_obstacles(
     progress_reward: float = 0.1,
     max_steps: int | None = None,
     render_mode: str | None = None,
+    delay_action: Any = "wait",
     **wrapper_kwargs,
 ) -> OpCostWrapper:
     """Dynamic-Obstacles (paper 3.1): reach the goal while obstacles move at random; a collision ends
     the episode with reward -1. Actions are ``Discrete(3)``: left, right, forward. The view is 7x7.
 
     ``progress_reward`` adds that much per cell nearer the goal (Manhattan distance), as the paper's
-    env rewards progress; ``0`` switches it off. The other keywords go to ``OpCostWrapper``.
+    env rewards progress; ``0`` switches it off. On the delay ticks of a slow pathway the obstacles
+    move and the agent stands (``delay_action="wait"``; ``"repeat"`` repeats the step's action). The
+    other keywords go to ``OpCostWrapper``.
     """
     env: gym.Env = DynamicObstaclesEnv(
         size=size, n_obstacles=n_obstacles, max_steps=max_steps, render_mode=render_mode
@@ -94,7 +120,7 @@ def dynamic_obstacles(
     env = MiniGridAdapter(env)
     if progress_reward:
         env = ProgressReward(env, scale=progress_reward)
-    return OpCostWrapper(env, **wrapper_kwargs)
+    return OpCostWrapper(env, delay_action=delay_action, **wrapper_kwargs)
 
 
 def multi_room(
@@ -102,11 +128,12 @@ def multi_room(
     max_room_size: int = 5,
     max_steps: int | None = None,
     render_mode: str | None = None,
+    delay_action: Any = "wait",
     **wrapper_kwargs,
 ) -> OpCostWrapper:
     """MultiRoom (paper 3.2): cross ``n_rooms`` rooms of at most ``max_room_size`` cells a side,
-    opening each door, to the goal in the last room. Actions are MiniGrid's ``Discrete(7)``.
-    The other keywords go to ``OpCostWrapper``."""
+    opening each door, to the goal in the last room. Actions are MiniGrid's ``Discrete(7)``. On
+    delay ticks the agent stands (``delay_action="wait"``). The other keywords go to ``OpCostWrapper``."""
     env: gym.Env = MultiRoomEnv(
         minNumRooms=n_rooms,
         maxNumRooms=n_rooms,
@@ -114,4 +141,4 @@ def multi_room(
         max_steps=max_steps,
         render_mode=render_mode,
     )
-    return OpCostWrapper(MiniGridAdapter(env), **wrapper_kwargs)
+    return OpCostWrapper(MiniGridAdapter(env), delay_action=delay_action, **wrapper_kwargs)

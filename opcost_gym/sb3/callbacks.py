@@ -114,7 +114,8 @@ class BonusSchedule(BaseCallback):
     at once. It then rises linearly to ``lam`` over ``ramp_steps`` env steps. ``lam`` is set on every
     env through ``env_method("set_lam", ...)``; ``opcost/bonus_active`` is logged and ``switched_at``
     holds the step it came on. A held gate (``OpCostPPO(hold_gate=True)``) is released at the end
-    of the rollout in which ``lam`` came on.
+    of the rollout in which a trade-off came on (``lam > 0``); at ``lam = 0`` it stays held, as the
+    gate has nothing to learn.
     """
 
     def __init__(
@@ -150,10 +151,14 @@ class BonusSchedule(BaseCallback):
         self._release_gate()
 
     def _release_gate(self) -> None:
-        """Lets a held gate (``OpCostPPO(hold_gate=True)``) choose, once ``lam`` is on; called between
-        rollouts, so that no rollout mixes a held gate with a free one."""
-        if self.switched_at is not None and getattr(self.model, "gate_held", False):
+        """Lets a held gate (``OpCostPPO(hold_gate=True)``) choose, once a trade-off is on; called
+        between rollouts, so that no rollout mixes a held gate with a free one."""
+        if self.switched_at is not None and self.trades_off() and getattr(self.model, "gate_held", False):
             self.model.gate_held = False
+
+    def trades_off(self) -> bool:
+        """Whether the gate has a trade-off to learn once the schedule is on."""
+        return self.lam > 0
 
     def current_lam(self) -> float:
         """The ``lam`` the schedule wants now."""
@@ -240,6 +245,9 @@ class ConstrainedLam(BonusSchedule):
             raise ValueError(f"lam_lr must be a finite float > 0, actual value: {lam_lr!r}")
         self.lam_lr = float(lam_lr)
         self.measured: deque[float] = deque(maxlen=window)
+
+    def trades_off(self) -> bool:
+        return True
 
     def _on_step(self) -> bool:
         super()._on_step()

@@ -204,8 +204,8 @@ class OpCostPPO(RecurrentPPO):
     clipped on its own log-probability ratio. ``ent_coef`` weighs the actor's entropy and
     ``gate_ent_coef`` the gate's (at 0.05 by default: with less, the gate settles on observing
     before a bonus can move it). With ``hold_gate`` the gate starts held: every action observes
-    (the first observing pathway) and the gate is not trained, until ``gate_held`` is set False, as
-    ``BonusSchedule`` does once the task is solved. ``prediction_coef`` weighs the optional latent-prediction loss
+    (the first observing pathway), in training and in ``predict``, and the gate is not trained,
+    until ``gate_held`` is set False, as ``BonusSchedule`` does once a trade-off is on. ``prediction_coef`` weighs the optional latent-prediction loss
     (replace rule only; off by default, as the paper trains the predictor through return only).
     Other arguments are ``RecurrentPPO``'s; pass ``OpCostMetrics()`` to ``learn`` to log the
     ``opcost/`` metrics, as for any SB3 algorithm.
@@ -235,6 +235,8 @@ class OpCostPPO(RecurrentPPO):
             raise TypeError(f"policy must be OpCostPolicy (or a subclass), actual value: {type(self.policy).__name__}")
         if self.prediction_coef and self.policy.update_rule != "replace":
             raise ValueError("prediction_coef needs update_rule='replace': the fused cell sees the encoding it predicts")
+        if self.env is not None:  # a loaded model keeps its saved one
+            self.observing_pathway = self._observing_pathway()
         self.rollout_buffer = TwoStreamRolloutBuffer(
             self.n_steps,
             self.observation_space,
@@ -250,12 +252,18 @@ class OpCostPPO(RecurrentPPO):
         pathways = self.env.env_method("get_wrapper_attr", "pathways", indices=[0])[0]
         return next(i for i, pathway in enumerate(pathways) if pathway.observes)
 
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):
+        actions, state = super().predict(observation, state, episode_start, deterministic)
+        if self.gate_held:
+            actions[..., 0] = self.observing_pathway
+        return actions, state
+
     def collect_rollouts(self, env, callback, rollout_buffer: TwoStreamRolloutBuffer, n_rollout_steps: int) -> bool:
         self.policy.set_training_mode(False)
         rollout_buffer.reset()
         callback.on_rollout_start()
         hidden = self._last_lstm_states.pi[0]
-        held_pathway = self._observing_pathway() if self.gate_held else None  # a hold lasts whole rollouts
+        held_pathway = self.observing_pathway if self.gate_held else None  # a hold lasts whole rollouts
         for _ in range(n_rollout_steps):
             with th.no_grad():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)
