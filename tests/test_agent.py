@@ -578,6 +578,20 @@ def test_constrained_lam_moves_towards_a_target_prediction_rate():
     assert schedule.lam == pytest.approx(0.23 - 0.1 * 0.4)
 
 
+def test_constrained_lam_with_a_proportional_term_is_a_pi_controller():
+    env = tick_vec_env(n_envs=1)
+    schedule = constrained(env, target_prediction=0.5, lam=0.2, lam_kp=0.5)
+    feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.2}}] * 2)  # error 0.3
+    assert schedule.integral == pytest.approx(0.2 + 0.1 * 0.3)
+    assert schedule.lam == pytest.approx(0.23 + 0.5 * 0.3)
+    assert env.env_method("get_wrapper_attr", "lam") == [pytest.approx(0.38)]
+    feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.9}}] * 2)  # error -0.4: P pulls lam to 0
+    assert schedule.integral == pytest.approx(0.19) and schedule.lam == 0.0
+    restored = constrained(env, target_prediction=0.5, lam_kp=0.5)
+    restored.load_state(schedule.state())
+    assert (restored.lam, restored.integral) == (0.0, pytest.approx(0.19))
+
+
 def test_constrained_lam_grows_while_the_success_floor_holds_and_never_goes_negative():
     env = tick_vec_env(n_envs=1)
     schedule = constrained(env, min_success=0.8)
@@ -607,7 +621,7 @@ def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
     copy = ConstrainedLam(target_prediction=0.5, after_success=1.0, window=2)
     copy.load_state(schedule.state())
     assert copy.state() == schedule.state() == {"switched_at": schedule.switched_at, "outcomes": [1.0, 1.0],
-                                                "lam": 0.3, "measured": [0.0]}
+                                                "lam": 0.3, "integral": 0.3, "measured": [0.0]}
 
 
 @pytest.mark.parametrize(
@@ -619,6 +633,7 @@ def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
         ({"min_success": 0.0}, r"min_success must be a rate in \(0, 1\)"),
         ({"min_return": float("nan")}, "min_return must be a finite float, actual value: nan"),
         ({"target_prediction": 0.5, "lam_lr": 0.0}, "lam_lr must be a finite float > 0"),
+        ({"target_prediction": 0.5, "lam_kp": -0.1}, "lam_kp must be a finite float >= 0"),
     ],
 )
 def test_constrained_lam_bad_input(kwargs, message):

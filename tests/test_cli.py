@@ -411,6 +411,7 @@ def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
         (("--min-success", 0), "min_success must be a rate in (0, 1), actual value: 0"),
         (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp does not apply when lam is tuned by dual ascent"),
         (("--target-prediction", 0.5, "--lam-lr", 0), "lam_lr must be a finite number > 0, actual value: 0"),
+        (("--target-prediction", 0.5, "--lam-kp", -1), "lam_kp must be a finite number >= 0, actual value: -1.0"),
     ],
 )
 def test_constrained_mode_bad_input(args, message):

@@ -64,13 +64,16 @@ class TrainConfig:
     min_return: float | None = None
     """As ``min_success``, on the episode return, for envs without a success flag."""
     lam_lr: float = 0.05
-    """Step size of the dual ascent on ``lam``, per rollout."""
+    """Step size of the dual ascent on ``lam``, per rollout (the integral gain)."""
+    lam_kp: float = 0.0
+    """Proportional gain on the constraint's error, added to the dual ascent's ``lam``."""
     k: int = 2
     """Cost of observing relative to predicting."""
     asynchronous: bool = False
     """Whether observing takes ``k`` env ticks."""
     cost_form: str = "bonus"
-    """``bonus`` (the paper's reward for cheap pathways) or ``penalty`` (a charge for dear ones)."""
+    """``bonus`` (the paper's per-step reward for cheap pathways), ``charge`` (``-lam`` for observing,
+    neutral in episode length) or ``penalty`` (``-lam * energy / max_energy``)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Keywords for the env (``progress_reward``, ``size``, ...)."""
     n_steps: int = 64
@@ -153,6 +156,8 @@ class TrainConfig:
             raise ValueError(f"min_return must be a finite number, actual value: {self.min_return!r}")
         if not isinstance(self.lam_lr, (int, float)) or not math.isfinite(self.lam_lr) or self.lam_lr <= 0:
             raise ValueError(f"lam_lr must be a finite number > 0, actual value: {self.lam_lr!r}")
+        if not isinstance(self.lam_kp, (int, float)) or not math.isfinite(self.lam_kp) or self.lam_kp < 0:
+            raise ValueError(f"lam_kp must be a finite number >= 0, actual value: {self.lam_kp!r}")
         if self.fork_from is not None and self.curriculum:
             raise ValueError("a fork starts from a solved run: it takes no curriculum")
         if constraints and self.bonus_ramp:

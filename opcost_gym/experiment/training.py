@@ -129,7 +129,7 @@ def _schedule(config: TrainConfig) -> BonusSchedule:
     common = dict(after_success=after, window=config.bonus_window, metric=config.bonus_metric)
     constraints = {name: getattr(config, name) for name in CONSTRAINTS if getattr(config, name) is not None}
     if constraints:
-        return ConstrainedLam(**constraints, lam_lr=config.lam_lr, lam=config.lam, **common)
+        return ConstrainedLam(**constraints, lam_lr=config.lam_lr, lam_kp=config.lam_kp, lam=config.lam, **common)
     return BonusSchedule(config.lam, ramp_steps=config.bonus_ramp, **common)
 
 

@@ -213,7 +213,10 @@ class ConstrainedLam(BonusSchedule):
       a success flag.
 
     ``lam`` starts at ``lam`` when the schedule switches on, moves once per rollout (once a full window
-    of episodes has ended since the switch) and never goes below 0. It suits a cost form where a
+    of episodes has ended since the switch) and never goes below 0. ``lam_kp`` adds a proportional
+    term (a PI controller, as in PID Lagrangian methods): ``lam = max(0, integral + lam_kp * error)``,
+    where ``integral`` is the dual ascent above, which damps the overshoot of a gate that responds
+    late. It suits a cost form where a
     larger ``lam`` makes observing dearer (``charge`` or ``penalty``). Logged: ``opcost/constraint``
     (the measured rate, success or return) and ``opcost/constraint_target``.
     """
@@ -225,6 +228,7 @@ class ConstrainedLam(BonusSchedule):
         min_success: float | None = None,
         min_return: float | None = None,
         lam_lr: float = 0.05,
+        lam_kp: float = 0.0,
         lam: float = 0.0,
         after_success: float | None = 0.8,
         window: int = 100,
@@ -243,7 +247,11 @@ class ConstrainedLam(BonusSchedule):
             raise ValueError(f"{self.constraint} must be a rate in (0, 1), actual value: {self.target!r}")
         if not np.isfinite(lam_lr) or lam_lr <= 0:
             raise ValueError(f"lam_lr must be a finite float > 0, actual value: {lam_lr!r}")
+        if not np.isfinite(lam_kp) or lam_kp < 0:
+            raise ValueError(f"lam_kp must be a finite float >= 0, actual value: {lam_kp!r}")
         self.lam_lr = float(lam_lr)
+        self.lam_kp = float(lam_kp)
+        self.integral = self.lam
         self.measured: deque[float] = deque(maxlen=window)
 
     def trades_off(self) -> bool:
@@ -276,17 +284,19 @@ class ConstrainedLam(BonusSchedule):
             error = self.target - measured
         else:
             error = (measured - self.target) / max(abs(self.target), 1.0)
-        self.lam = max(0.0, self.lam + self.lam_lr * error)
+        self.integral = max(0.0, self.integral + self.lam_lr * error)
+        self.lam = max(0.0, self.integral + self.lam_kp * error)
         self._apply()
         self.logger.record("opcost/constraint", measured)
         self.logger.record("opcost/constraint_target", self.target)
 
     def state(self) -> dict[str, Any]:
-        return {**super().state(), "lam": self.lam, "measured": list(self.measured)}
+        return {**super().state(), "lam": self.lam, "integral": self.integral, "measured": list(self.measured)}
 
     def load_state(self, state: dict[str, Any]) -> None:
         super().load_state(state)
         self.lam = state.get("lam", self.lam)
+        self.integral = state.get("integral", self.lam)
         self.measured.extend(state.get("measured", []))
 
 
