@@ -1,7 +1,8 @@
 """Perception pathways and their costs.
 
 A pathway is one way for the agent to produce its next hidden state. It costs env ticks
-(``time_cost``) and energy (``energy_cost``); an observing pathway delivers the real observation.
+(``time_cost``: a fixed count, or a ``UniformTicks`` or ``CategoricalTicks`` distribution drawn on
+every step) and energy (``energy_cost``); an observing pathway delivers the real observation.
 """
 
 from __future__ import annotations
@@ -9,11 +10,72 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Sequence, Union
 
-__all__ = ["Pathway", "default_pathways", "COST_FORMS", "ops_rewards"]
+import numpy as np
+
+__all__ = ["Pathway", "UniformTicks", "CategoricalTicks", "default_pathways", "COST_FORMS", "ops_rewards"]
 
 COST_FORMS = ("bonus", "charge", "penalty")
+
+
+@dataclass(frozen=True)
+class UniformTicks:
+    """A time cost drawn uniformly from the integers ``low`` to ``high``, both included.
+
+    Example:
+        >>> UniformTicks(1, 3).support
+        (1, 2, 3)
+    """
+
+    low: int
+    high: int
+
+    def __post_init__(self):
+        if not (_is_integer(self.low) and _is_integer(self.high)) or not 1 <= self.low <= self.high:
+            raise ValueError(f"UniformTicks needs integers 1 <= low <= high, actual values: {self.low!r}, {self.high!r}")
+
+    @property
+    def support(self) -> tuple[int, ...]:
+        return tuple(range(int(self.low), int(self.high) + 1))
+
+    def sample(self, rng: np.random.Generator) -> int:
+        return int(rng.integers(self.low, self.high, endpoint=True))
+
+
+@dataclass(frozen=True)
+class CategoricalTicks:
+    """A time cost of ``ticks[i]`` with probability ``probs[i]``.
+
+    Example:
+        >>> CategoricalTicks(ticks=(1, 4), probs=(0.75, 0.25)).support
+        (1, 4)
+    """
+
+    ticks: tuple[int, ...]
+    probs: tuple[float, ...]
+
+    def __post_init__(self):
+        ticks, probs = tuple(self.ticks), tuple(float(p) for p in self.probs)
+        if not ticks or len(ticks) != len(probs):
+            raise ValueError(f"CategoricalTicks needs one probability per tick count and at least one, actual: "
+                             f"{len(ticks)} tick counts, {len(probs)} probabilities")
+        if not all(_is_integer(t) and t >= 1 for t in ticks) or len(set(ticks)) != len(ticks):
+            raise ValueError(f"CategoricalTicks ticks must be distinct integers >= 1, actual value: {ticks!r}")
+        if not all(math.isfinite(p) and p >= 0 for p in probs) or not math.isclose(sum(probs), 1.0, abs_tol=1e-9):
+            raise ValueError(f"CategoricalTicks probs must be >= 0 and sum to 1, actual value: {probs!r}")
+        object.__setattr__(self, "ticks", tuple(int(t) for t in ticks))
+        object.__setattr__(self, "probs", probs)
+
+    @property
+    def support(self) -> tuple[int, ...]:
+        return tuple(sorted(t for t, p in zip(self.ticks, self.probs) if p > 0))
+
+    def sample(self, rng: np.random.Generator) -> int:
+        return self.ticks[int(rng.choice(len(self.ticks), p=self.probs))]
+
+
+TickDistribution = Union[UniformTicks, CategoricalTicks]
 
 
 @dataclass(frozen=True)
@@ -22,7 +84,8 @@ class Pathway:
 
     Args:
         name: A short label, unique among the wrapper's pathways.
-        time_cost: Env ticks that pass while the pathway runs, an integer >= 1.
+        time_cost: Env ticks that pass while the pathway runs: an integer >= 1, or a
+            ``UniformTicks`` or ``CategoricalTicks`` drawn each time the pathway runs.
         energy_cost: Energy the pathway spends, a finite float >= 0.
         observes: Whether the pathway delivers the real observation.
 
@@ -32,17 +95,17 @@ class Pathway:
     """
 
     name: str
-    time_cost: int
+    time_cost: int | TickDistribution
     energy_cost: float
     observes: bool
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"Pathway name must be a non-empty str, actual value: {self.name!r}")
-        if not _is_integer(self.time_cost) or self.time_cost < 1:
-            raise ValueError(
-                f"Pathway {self.name!r}: time_cost must be an integer >= 1, actual value: {self.time_cost!r}"
-            )
+        random = isinstance(self.time_cost, (UniformTicks, CategoricalTicks))
+        if not random and (not _is_integer(self.time_cost) or self.time_cost < 1):
+            raise ValueError(f"Pathway {self.name!r}: time_cost must be an integer >= 1, a UniformTicks or a "
+                             f"CategoricalTicks, actual value: {self.time_cost!r}")
         try:
             energy = float(self.energy_cost)
         except (TypeError, ValueError):
@@ -53,8 +116,19 @@ class Pathway:
             )
         if not isinstance(self.observes, bool):
             raise TypeError(f"Pathway {self.name!r}: observes must be a bool, actual value: {self.observes!r}")
-        object.__setattr__(self, "time_cost", int(self.time_cost))
+        if not random:
+            object.__setattr__(self, "time_cost", int(self.time_cost))
         object.__setattr__(self, "energy_cost", energy)
+
+    @property
+    def random_time(self) -> bool:
+        """Whether the time cost is drawn on every run."""
+        return not isinstance(self.time_cost, int)
+
+    @property
+    def max_ticks(self) -> int:
+        """The most ticks one run can take."""
+        return self.time_cost.support[-1] if self.random_time else self.time_cost
 
 
 def _is_integer(value) -> bool:

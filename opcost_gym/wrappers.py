@@ -20,10 +20,11 @@ from gymnasium.wrappers.utils import create_zero_array
 
 from opcost_gym.pathways import Pathway, default_pathways, ops_rewards
 
-__all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "RESERVED_KEYS"]
+__all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "RESERVED_KEYS", "TICKS_KEY"]
 
 MASKED_OBS = ("zeros", "last")
-RESERVED_KEYS = ("observed", "op", "prev_action")
+TICKS_KEY = "ticks"  # only where a pathway's time cost is random
+RESERVED_KEYS = ("observed", "op", "prev_action")  # on every wrapped observation
 _PLAIN_ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
 
 
@@ -36,7 +37,8 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``Dict({"op": Discrete(n_pathways), "action": inner})``.
 
     A pathway of time cost ``c`` spends ``c`` env ticks: tick 1 applies the action, ticks 2..c the
-    delay action (the same action again, or a given no-op). An observing pathway delivers the
+    delay action (the same action again, or a given no-op); a random time cost is drawn on each
+    step. An observing pathway delivers the
     observation captured after tick 1; any other delivers the masked observation (zeros of the
     space, or the last delivered one). Rewards of all ticks are summed into ``reward_ext``. The step's
     reward is ``reward_ext + lam * reward_ops``.
@@ -45,6 +47,8 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     observation has its keys merged into the top level instead), ``"observed"`` (``MultiBinary(1)``),
     ``"op"`` (the pathway that ran) and ``"prev_action"`` (the env action applied on this step; zeros
     of the action space after ``reset``, flattened where the action space is not a plain space).
+    Where a pathway's time cost is random, also ``"ticks"`` (``Discrete(max ticks + 1)``: the ticks
+    the step took, 0 after ``reset``); the draws come from the env's ``np_random``.
 
     Info on every step: ``reward_ext``, ``reward_ops``, ``op``, ``observed``, ``ticks``, ``energy``.
     On the last step of an episode also ``opcost_episode`` with ``steps``, ``ticks``, ``energy``,
@@ -142,19 +146,22 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         )
         self._merge_obs = isinstance(env.observation_space, spaces.Dict)
         inner_obs = dict(env.observation_space.spaces) if self._merge_obs else {"obs": env.observation_space}
-        clash = sorted(set(inner_obs) & set(RESERVED_KEYS))
+        added_keys = RESERVED_KEYS + (TICKS_KEY,)
+        clash = sorted(set(inner_obs) & set(added_keys))
         if clash:
             raise ValueError(
-                f"env observation keys {clash} clash with the keys the wrapper adds, {RESERVED_KEYS}; rename them"
+                f"env observation keys {clash} clash with the keys the wrapper adds, {added_keys}; rename them"
             )
-        self.observation_space = spaces.Dict(
-            {
-                **inner_obs,
-                "observed": spaces.MultiBinary(1),
-                "op": spaces.Discrete(len(self.pathways)),
-                "prev_action": prev_action_space,
-            }
-        )
+        self._fixed_ticks = [None if p.random_time else p.time_cost for p in self.pathways]
+        self._random_time = None in self._fixed_ticks
+        added = {
+            "observed": spaces.MultiBinary(1),
+            "op": spaces.Discrete(len(self.pathways)),
+            "prev_action": prev_action_space,
+        }
+        if self._random_time:
+            added[TICKS_KEY] = spaces.Discrete(max(p.max_ticks for p in self.pathways) + 1)
+        self.observation_space = spaces.Dict({**inner_obs, **added})
         try:
             self._zero_obs = create_zero_array(env.observation_space)
         except CustomSpaceError as error:
@@ -202,17 +209,20 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, info = self.env.reset(seed=seed, options=options)
         self._last_obs = obs
         self._episode = _EpisodeTally(len(self.pathways))
-        return self._augment(obs, self._reset_op, True, _fresh_copy(self._zero_prev_action)), info
+        return self._augment(obs, self._reset_op, True, _fresh_copy(self._zero_prev_action), 0), info
 
     def step(self, action):
         op, env_action = self._split_action(action)
         pathway = self.pathways[op]
         delay_action = env_action if self._delay_action is None else self._delay_action
 
+        time_cost = self._fixed_ticks[op]
+        if time_cost is None:
+            time_cost = pathway.time_cost.sample(self.np_random)
         obs, reward_ext, terminated, truncated, info = self.env.step(env_action)
         reward_ext = float(reward_ext)
         ticks = 1
-        while ticks < pathway.time_cost and not (terminated or truncated):
+        while ticks < time_cost and not (terminated or truncated):
             _, reward, terminated, truncated, info = self.env.step(delay_action)
             reward_ext += float(reward)
             ticks += 1
@@ -241,7 +251,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if terminated or truncated:
             info["opcost_episode"] = self._episode.summary([p.name for p in self.pathways])
         reward = reward_ext + self._lam * reward_ops
-        return self._augment(delivered, op, pathway.observes, prev_action), reward, terminated, truncated, info
+        return self._augment(delivered, op, pathway.observes, prev_action, ticks), reward, terminated, truncated, info
 
     def _split_action(self, action) -> tuple[int, Any]:
         if self._bounds is not None:
@@ -255,11 +265,13 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             return int(action["op"]), action["action"]
         raise ValueError(f"action must lie in the action space {self.action_space}, actual value: {action!r}")
 
-    def _augment(self, obs, op: int, observed: bool, prev_action) -> dict[str, Any]:
+    def _augment(self, obs, op: int, observed: bool, prev_action, ticks: int) -> dict[str, Any]:
         augmented = dict(obs) if self._merge_obs else {"obs": obs}
         augmented["observed"] = self._observed_flags[observed].copy()
         augmented["op"] = np.int64(op)
         augmented["prev_action"] = prev_action
+        if self._random_time:
+            augmented[TICKS_KEY] = np.int64(ticks)
         return augmented
 
 

@@ -12,7 +12,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import opcost_gym
-from opcost_gym import OpCostWrapper
+from opcost_gym import CategoricalTicks, OpCostWrapper, Pathway
 from opcost_gym.envs.vizdoom import DownscaleScreen
 from tests.envs import SPACE_CASES, SpaceEnv
 
@@ -30,6 +30,12 @@ def make_space_env(case: str) -> gym.Env:
 
 ENV_FACTORIES = {env_id: (lambda env_id=env_id: gym.make(env_id)) for env_id in REGISTERED_IDS}
 ENV_FACTORIES.update({case: (lambda case=case: make_space_env(case)) for case in SPACE_CASES})
+ENV_FACTORIES["random-time-dynamic-obstacles"] = lambda: gym.make("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0",
+                                                                  observe_ticks=(1, 3))
+ENV_FACTORIES["random-time-categorical"] = lambda: OpCostWrapper(
+    gym.make("OpCostTest-Space-v0", observation_space=SPACE_CASES["multidiscrete-action-dict-obs"][0],
+             action_space=spaces.Discrete(2)),
+    pathways=[Pathway("observe", CategoricalTicks((1, 4), (0.5, 0.5)), 2.0, True), Pathway("predict", 1, 1.0, False)])
 SB3_FACTORIES = {name: factory for name, factory in ENV_FACTORIES.items() if "box-action" not in name}
 
 

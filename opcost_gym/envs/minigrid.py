@@ -15,6 +15,7 @@ from gymnasium import spaces
 from minigrid.core.actions import Actions
 from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 
+from opcost_gym.pathways import Pathway, UniformTicks
 from opcost_gym.wrappers import OpCostWrapper
 
 __all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room", "goal_distance"]
@@ -104,6 +105,7 @@ def dynamic_obstacles(
     max_steps: int | None = None,
     render_mode: str | None = None,
     delay_action: Any = "wait",
+    observe_ticks: tuple[int, int] | None = None,
     **wrapper_kwargs,
 ) -> OpCostWrapper:
     """Dynamic-Obstacles (paper 3.1): reach the goal while obstacles move at random; a collision ends
@@ -111,9 +113,18 @@ def dynamic_obstacles(
 
     ``progress_reward`` adds that much per cell nearer the goal (Manhattan distance), as the paper's
     env rewards progress; ``0`` switches it off. On the delay ticks of a slow pathway the obstacles
-    move and the agent stands (``delay_action="wait"``; ``"repeat"`` repeats the step's action). The
-    other keywords go to ``OpCostWrapper``.
+    move and the agent stands (``delay_action="wait"``; ``"repeat"`` repeats the step's action).
+    ``observe_ticks=(low, high)`` makes observing take ``low`` to ``high`` ticks, drawn uniformly on
+    every step (energy ``k``), in place of the default pathways. The other keywords go to
+    ``OpCostWrapper``.
     """
+    if observe_ticks is not None:
+        if "pathways" in wrapper_kwargs:
+            raise ValueError("give observe_ticks or pathways, not both")
+        low, high = observe_ticks
+        energy = float(wrapper_kwargs.get("k", 2))
+        wrapper_kwargs["pathways"] = (Pathway("observe", UniformTicks(low, high), energy, True),
+                                      Pathway("predict", 1, 1.0, False))
     env: gym.Env = DynamicObstaclesEnv(
         size=size, n_obstacles=n_obstacles, max_steps=max_steps, render_mode=render_mode
     )

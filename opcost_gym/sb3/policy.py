@@ -20,7 +20,7 @@ from stable_baselines3.common.preprocessing import preprocess_obs
 from torch import nn
 
 from opcost_gym.sb3.torch_layers import PerceptionEncoder, mlp
-from opcost_gym.wrappers import RESERVED_KEYS
+from opcost_gym.wrappers import RESERVED_KEYS, TICKS_KEY
 
 __all__ = ["OpCostPolicy", "UPDATE_RULES", "RolloutStep", "StreamOutputs"]
 
@@ -59,7 +59,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
     * ``"replace"`` (the paper's, default): ``h_t = observed * phi(o_t) + (1 - observed) * f(h_{t-1}, a_{t-1})``;
     * ``"fused"``: ``h_t = f(h_{t-1}, [observed * phi(o_t), a_{t-1}])``, so observing also passes the cell.
 
-    The predictor's input also holds the one-hot ``op``, which tells several observing pathways apart.
+    The predictor's input also holds the one-hot ``op``, which tells several observing pathways apart,
+    and, where a time cost is random, the one-hot ``ticks`` the step took.
 
     ``f`` is a GRU cell. The gate (pathway of the next perception) and the actor (env action now) are
     heads on ``h_t``; ``value_net`` estimates the gate stream's return (the wrapper's scalar reward)
@@ -123,14 +124,16 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.update_rule = update_rule
         self.lstm_hidden_state_shape = (1, 1, hidden_size)
 
-        self.perception_keys = [key for key in observation_space.spaces if key not in RESERVED_KEYS]
+        self.timing_keys = ["prev_action", "op"] + ([TICKS_KEY] if TICKS_KEY in observation_space.spaces else [])
+        self.perception_keys = [key for key in observation_space.spaces
+                                if key not in RESERVED_KEYS and key != TICKS_KEY]
         self.encoder_class = encoder_class
         self.encoder_kwargs = encoder_kwargs or {}
         self.encoder = encoder_class(observation_space, self.perception_keys, hidden_size, **self.encoder_kwargs)
         n_pathways = int(action_space.nvec[0])
-        self.action_dim = spaces.flatdim(observation_space["prev_action"])
         fused_input = hidden_size if update_rule == "fused" else 0
-        self.predictor = nn.GRUCell(fused_input + self.action_dim + n_pathways, hidden_size)
+        timing_dim = sum(spaces.flatdim(observation_space[key]) for key in self.timing_keys)
+        self.predictor = nn.GRUCell(fused_input + timing_dim, hidden_size)
         self.gate_net = mlp(hidden_size, self.net_arch, n_pathways, 0.01)
         self.actor_net = mlp(hidden_size, self.net_arch, int(action_space.nvec[1:].sum()), 0.01)
         self.value_net = mlp(hidden_size, self.net_arch, 1, 1.0)
@@ -198,9 +201,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             self.encoder_calls += len(observed_rows)
             self.rows_seen += rows
 
-        prev_action = preprocess_obs(obs["prev_action"], self.observation_space["prev_action"]).reshape(rows, -1)
-        op = preprocess_obs(obs["op"], self.observation_space["op"]).reshape(rows, -1)
-        cell_input = th.cat([prev_action, op] if self.update_rule == "replace" else [z, prev_action, op], dim=1)
+        timing = [preprocess_obs(obs[key], self.observation_space[key]).reshape(rows, -1) for key in self.timing_keys]
+        cell_input = th.cat(timing if self.update_rule == "replace" else [z, *timing], dim=1)
 
         def by_step(x: th.Tensor) -> th.Tensor:  # (n_seq * steps, d) -> (steps, n_seq, d)
             return x.reshape(n_seq, steps, -1).transpose(0, 1)
