@@ -10,7 +10,7 @@ import pytest
 from opcost_gym.experiment import RunFolder, evaluate
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
-RUNS = sorted(path.parent for path in RESULTS.rglob("model.zip"))
+RUNS = sorted(path.parent for path in RESULTS.rglob("model.zip") if "checkpoints" not in path.parts)
 
 
 def strings(value):

@@ -6,6 +6,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env, data_equivalence
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
@@ -152,3 +153,52 @@ def test_downscale_screen_averages_blocks():
     env = DownscaleScreen(SpaceEnv(spaces.Dict({"screen": spaces.Box(0, 255, (2, 4, 1), np.uint8)}), spaces.Discrete(2)))
     screen = np.array([[0, 2, 10, 20], [4, 6, 30, 40]], np.uint8)[..., None]
     np.testing.assert_array_equal(env.observation({"screen": screen})["screen"][..., 0], [[3, 25]])
+
+
+SHORT_EPISODES = {env_id: ({"max_steps": 10} if "MiniGrid" in env_id else {}) for env_id in REGISTERED_IDS}
+
+
+def first_episode_end(vec, steps: int = 300):
+    vec.action_space.seed(0)
+    for _ in range(steps):
+        _, _, terminated, truncated, info = vec.step(vec.action_space.sample())
+        if (terminated | truncated).any():
+            return terminated | truncated, info
+    raise AssertionError(f"no episode ended in {steps} steps")
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+@pytest.mark.parametrize("env_id", REGISTERED_IDS)
+def test_make_vec_on_every_registered_id(env_id, mode):
+    single = gym.make(env_id)
+    vecs = [gym.make_vec(env_id, num_envs=4, vectorization_mode=mode, **SHORT_EPISODES[env_id]) for _ in range(2)]
+    try:
+        vec = vecs[0]
+        assert vec.single_observation_space == single.observation_space
+        assert vec.single_action_space == single.action_space
+        first, second = (v.reset(seed=7)[0] for v in vecs)
+        assert data_equivalence(first, second) and vec.observation_space.contains(first)
+        vec.set_attr("lam", 0.25)
+        assert list(vec.get_attr("lam")) == [0.25] * 4
+        ended, info = first_episode_end(vec)
+        np.testing.assert_array_equal(info["_opcost_episode"], ended)
+        assert (info["opcost_episode"]["steps"][ended] >= 1).all()
+        _, _, terminated, truncated, _ = vec.step(vec.action_space.sample())  # the next step resets them
+        assert not (terminated | truncated)[ended].any()
+    finally:
+        for v in vecs:
+            v.close()
+
+
+@pytest.mark.parametrize("algo, policy", [("PPO", "MultiInputPolicy"), ("RecurrentPPO", "MultiInputLstmPolicy")])
+@pytest.mark.parametrize("env_id", REGISTERED_IDS)
+def test_stock_sb3_policies_train_on_every_registered_id(env_id, algo, policy):
+    import sb3_contrib
+    import stable_baselines3
+
+    algo_class = getattr(stable_baselines3, algo, None) or getattr(sb3_contrib, algo)
+    model = algo_class(policy, gym.make(env_id), n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(128)
+    assert model.num_timesteps == 128
+    assert any(not th.equal(a, b.detach()) for a, b in zip(before, model.policy.parameters()))

@@ -1,7 +1,9 @@
 """MiniGrid presets of the paper (sections 3.1 and 3.2).
 
-* ``MiniGridAdapter``: drops the ``mission`` text (SB3 cannot take it), sets ``info["is_success"]``
-  at episode end (a positive terminal reward) and offers a ``wait_action`` for delay ticks.
+* ``MiniGridAdapter``: drops the ``mission`` text (SB3 cannot take it), declares the grid's true
+  bounds (so SB3's stock policies flatten it instead of taking it for pixels), sets
+  ``info["is_success"]`` at episode end (a positive terminal reward) and offers a ``wait_action``
+  for delay ticks.
 * ``ProgressReward``: adds a reward for every cell the agent gets nearer the goal.
 * ``dynamic_obstacles`` and ``multi_room``: the entry points of the registered ``OpCost-MiniGrid-*`` ids.
 """
@@ -12,7 +14,9 @@ from typing import Any
 
 import gymnasium as gym
 from gymnasium import spaces
+import numpy as np
 from minigrid.core.actions import Actions
+from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX, STATE_TO_IDX
 from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 
 from opcost_gym.pathways import Pathway, UniformTicks
@@ -24,6 +28,10 @@ __all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room
 class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Drops the ``mission`` key and reports ``is_success`` on the last step of an episode.
 
+    The ``image`` grid of object, colour and state ids is declared with its true upper bounds
+    (10, 5, 2), not 255: SB3 then flattens it in ``MultiInputPolicy`` rather than running its pixel
+    CNN on a 7x7 grid.
+
     ``wait_action`` (MiniGrid's ``done``, outside a narrowed action space such as Dynamic-Obstacles'
     three actions) is a tick in which the world moves and the agent stands: ``OpCostWrapper``'s
     ``delay_action="wait"``.
@@ -34,9 +42,11 @@ class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     def __init__(self, env: gym.Env):
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.ObservationWrapper.__init__(self, env)
-        self.observation_space = spaces.Dict(
-            {key: space for key, space in env.observation_space.spaces.items() if key != "mission"}
-        )
+        kept = {key: space for key, space in env.observation_space.spaces.items() if key != "mission"}
+        image = kept["image"]
+        kept["image"] = spaces.Box(0, np.broadcast_to(GRID_ID_BOUNDS, image.shape).astype(image.dtype),
+                                   dtype=image.dtype)
+        self.observation_space = spaces.Dict(kept)
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         return {key: value for key, value in observation.items() if key != "mission"}
@@ -61,6 +71,9 @@ class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             return super().step(self.wait_action)
         finally:
             minigrid_env.action_space = narrowed
+
+
+GRID_ID_BOUNDS = np.array([max(OBJECT_TO_IDX.values()), max(COLOR_TO_IDX.values()), max(STATE_TO_IDX.values())])
 
 
 def goal_distance(env: gym.Env) -> int:
