@@ -177,14 +177,17 @@ def sweep(
     seeds: int = typer.Option(1, min=1, help="seeds per lam, from --seed on"),
     episodes: int = typer.Option(100, min=1, help="evaluation episodes per run"),
     backend: Backend = typer.Option(Backend.local, help="local (processes sized to the cores) or ray"),
-    out: Path = typer.Option(Path("sweeps/latest"), help="sweep folder"),
+    address: Optional[str] = typer.Option(None, help="with --backend ray: the cluster to join (host:port)"),
+    out: Path = typer.Option(Path("sweeps/latest"), help="sweep folder; run again to skip finished jobs"),
     **options,
 ):
     """Train and evaluate every lam and seed, then tabulate them (sweep.csv, sweep.md)."""
     from opcost_gym.experiment import sweep as run_sweep
 
     base = _guard(lambda: _config(env_id, **options), bad_input=(ValueError, TypeError))
-    _guard(lambda: run_sweep(base, lam, seeds, out, episodes=episodes, backend=backend.value))
+    if address is not None and backend is not Backend.ray:
+        _fail("--address needs --backend ray")
+    _guard(lambda: run_sweep(base, lam, seeds, out, episodes=episodes, backend=backend.value, address=address))
     typer.echo((out / "sweep.md").read_text())
     typer.echo(f"wrote {out / 'sweep.csv'} and {out / 'sweep.md'}")
 

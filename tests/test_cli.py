@@ -3,7 +3,9 @@
 import csv
 import json
 import re
+import shutil
 import struct
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -254,16 +256,52 @@ def test_bad_input_exits_2_with_a_message(args, message):
     assert not Path("no").exists()  # nothing was written for a missing run
 
 
-def test_ray_backend_without_ray(tmp_path):
-    try:
-        import ray  # noqa: F401
-
-        pytest.skip("Ray is installed")
-    except ImportError:
-        pass
+def test_ray_backend_without_ray(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails
     result = invoke("sweep", ENV, "--lam", 0.1, "--backend", "ray", "--out", tmp_path / "sweep")
     assert result.exit_code == 2 and "needs Ray: pip install 'opcost_gym[ray]'" in result.output
     assert not (tmp_path / "sweep").exists()
+    result = invoke("sweep", ENV, "--lam", 0.1, "--address", "10.0.0.1:6379", "--out", tmp_path / "sweep")
+    assert result.exit_code == 2 and "error: --address needs --backend ray" in result.output
+
+
+def test_a_sweep_on_a_local_ray_instance_tabulates_its_jobs(tmp_path):
+    ray = pytest.importorskip("ray", reason="Ray is not installed: pip install 'opcost_gym[ray]'")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        out = tmp_path / "sweep"
+        result = invoke("sweep", ENV, "--lam", 0, "--seeds", 2, "--steps", 32, "--episodes", 2, *TINY,
+                        "--backend", "ray", "--out", out)
+    finally:
+        ray.shutdown()
+    assert result.exit_code == 0, result.output
+    assert "sweep: 100%" in result.output and "2/2" in result.output
+    table = (out / "sweep.md").read_text().splitlines()
+    assert table[2].startswith("| 0 | 2 | 4 |")
+    assert all((out / f"lam0_seed{seed}" / "eval.json").is_file() for seed in (0, 1))
+
+
+def test_a_sweep_run_again_skips_finished_jobs_and_retries_failed_ones(tmp_path):
+    out = tmp_path / "sweep"
+    sweep_args = ("sweep", ENV, "--lam", 0, "--seeds", 2, "--steps", 32, "--episodes", 2, *TINY, "--out", out)
+    broken = out / "lam0_seed1"  # a killed run whose checkpoint state is unreadable
+    (broken / "checkpoints").mkdir(parents=True)
+    invoke("train", ENV, "--seed", 1, "--steps", 32, *TINY, "--out", tmp_path / "reference")
+    (broken / "config.json").write_text((tmp_path / "reference" / "config.json").read_text())
+    (broken / "checkpoints" / "state.json").write_text("{not json")
+    result = invoke(*sweep_args)
+    assert result.exit_code == 2
+    assert "1 of 2 jobs failed" in result.output and "state.json is corrupted" in result.output
+    assert (out / "sweep.md").read_text().splitlines()[2].startswith("| 0 | 1 | 2 |")  # the finished row is kept
+
+    shutil.rmtree(broken)
+    finished = (out / "lam0_seed0" / "eval.json").stat().st_mtime_ns
+    result = invoke(*sweep_args)
+    assert result.exit_code == 0, result.output
+    assert (out / "lam0_seed0" / "eval.json").stat().st_mtime_ns == finished  # not redone
+    assert (out / "sweep.md").read_text().splitlines()[2].startswith("| 0 | 2 | 4 |")
+    result = invoke("sweep", ENV, "--lam", 0, "--seeds", 1, "--steps", 64, *TINY, "--out", out)
+    assert result.exit_code == 2 and "lam0_seed0 holds a run of another config" in result.output
 
 
 def test_used_and_corrupted_folders(trained_run, tmp_path):

@@ -1,24 +1,28 @@
 #!/usr/bin/env bash
 # The gate's objective on Dynamic-Obstacles across seeds: forks of each seed's solved lam = 0 run
-# (trained with the gate held at observe, benchmarks/results/dynamic_obstacles_seeds/hold_gate/),
-# 50k steps each, evaluated on 100 episodes. Two runs at a time; a finished run is not redone.
-#   bash benchmarks/reproduce/objective_seeds.sh
+# (the gate held at observe throughout, the latent-prediction loss on), 50k steps each, evaluated
+# on 100 episodes. Two runs at a time; a finished run is not redone; a form's name picks it:
+#   bash benchmarks/reproduce/objective_seeds.sh [FORM ...]
 set -uo pipefail
 cd "$(dirname "$0")/../.."
-BASES=benchmarks/results/dynamic_obstacles_seeds/hold_gate
-OUT=benchmarks/results/dynamic_obstacles_seeds/forks
+BASES=${BASES:-benchmarks/results/dynamic_obstacles_seeds/base_held_predloss}
+OUT=${OUT:-benchmarks/results/dynamic_obstacles_seeds/forks_predloss}
 ENV_ID=OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0
 declare -A FORMS=(
   [bonus_lam0.015]="--cost-form bonus --lam 0.015"
   [bonus_lam0.02]="--cost-form bonus --lam 0.02"
   [charge_lam0.02]="--cost-form charge --lam 0.02"
   [charge_lam0.05]="--cost-form charge --lam 0.05"
-  [charge_target0.5]="--cost-form charge --target-prediction 0.5"
-  [charge_target0.5_damped]="--cost-form charge --target-prediction 0.5 --lam-lr 0.01 --bonus-window 20"
-  [charge_minsuccess0.95]="--cost-form charge --min-success 0.95"
+  [charge_lam0.1]="--cost-form charge --lam 0.1"
+  [charge_target0.25]="--cost-form charge --target-prediction 0.25 --lam-kp 0.5"
+  [charge_target0.5]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5"
+  [charge_target0.75]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5"
+  [charge_minsuccess0.95]="--cost-form charge --min-success 0.95 --lam-kp 0.5"
 )
+FORM_NAMES=("$@")
+[ ${#FORM_NAMES[@]} -eq 0 ] && FORM_NAMES=("${!FORMS[@]}")
 jobs_list() {
-  for name in "${!FORMS[@]}"; do
+  for name in "${FORM_NAMES[@]}"; do
     for seed in 0 1 2 3 4; do
       echo "$name $seed"
     done

@@ -1,6 +1,8 @@
 """Sweeps over ``lam`` and seeds: a train-and-evaluate job per pair, in local processes or on Ray.
 
-* ``run_jobs``: trains and evaluates a list of configs, each into its own run folder.
+* ``run_jobs``: trains and evaluates a list of configs, each into its own run folder. Running it
+  again skips the finished jobs and resumes killed ones from their checkpoints; a job that fails is
+  reported and the others go on.
 * ``sweep``: runs the jobs of every ``lam`` and seed and writes ``sweep.csv`` and ``sweep.md``.
 * ``aggregate``: the table's rows from the jobs' ``eval.json`` files.
 """
@@ -11,6 +13,7 @@ import csv
 import dataclasses
 import os
 import tempfile
+import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
@@ -25,7 +28,7 @@ from opcost_gym.experiment.evaluation import evaluate
 from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.experiment.training import train
 
-__all__ = ["sweep", "run_jobs", "aggregate", "BACKENDS", "run_name"]
+__all__ = ["sweep", "run_jobs", "aggregate", "BACKENDS", "run_name", "SweepError"]
 
 BACKENDS = ("local", "ray")
 _COLUMNS = ("success", "return_ext", "prediction_rate", "energy")
@@ -35,14 +38,31 @@ def run_name(config: TrainConfig) -> str:
     return f"lam{config.lam:g}_seed{config.seed}"
 
 
-def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> str:
-    torch.set_num_threads(1)
-    # ViZDoom writes _vizdoom/ into the working directory, and two processes creating it at once
-    # crash one of them: each job works in a folder of its own.
-    os.chdir(tempfile.mkdtemp(prefix="opcost-job-"))
-    train(TrainConfig(**config), Path(out), progress_bar=False)
-    evaluate(Path(out), episodes=episodes, seed=eval_seed)
-    return out
+class SweepError(RunError):
+    """Some jobs of a sweep failed; ``failures`` maps each one's run folder to its error."""
+
+    def __init__(self, failures: dict[Path, str], total: int):
+        self.failures = failures
+        listed = "; ".join(f"{run}: {error.strip().splitlines()[-1]}" for run, error in failures.items())
+        super().__init__(f"{len(failures)} of {total} jobs failed ({listed}); the finished ones are kept, "
+                         f"and running the sweep again retries the failed ones")
+
+
+def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> tuple[str, str | None]:
+    """Trains (or resumes) and evaluates one run; returns its folder and the traceback if it failed."""
+    try:
+        torch.set_num_threads(1)
+        # ViZDoom writes _vizdoom/ into the working directory, and two processes creating it at once
+        # crash one of them: each job works in a folder of its own.
+        os.chdir(tempfile.mkdtemp(prefix="opcost-job-"))
+        run = RunFolder(out)
+        if not run.model_file.is_file():
+            resume = run.state_file.is_file()
+            train(None if resume else TrainConfig(**config), run.path, resume=resume, progress_bar=False)
+        evaluate(run.path, episodes=episodes, seed=eval_seed)
+        return out, None
+    except Exception:
+        return out, traceback.format_exc()
 
 
 def aggregate(runs: list[Path]) -> list[dict[str, Any]]:
@@ -88,16 +108,23 @@ def sweep(
     backend: str = "local",
     workers: int | None = None,
     progress: bool = True,
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Trains and evaluates ``base`` for every ``lam`` and seeds ``base.seed .. base.seed + seeds - 1``,
-    each into ``out/lam<lam>_seed<seed>``, then writes the aggregated ``sweep.csv`` and ``sweep.md``."""
+    each into ``out/lam<lam>_seed<seed>``, then writes the aggregated ``sweep.csv`` and ``sweep.md``
+    (of the finished jobs, if some failed: ``SweepError``)."""
     if not lams or seeds < 1:
         raise ValueError(f"a sweep needs at least one lam and seeds >= 1, actual values: {lams}, {seeds}")
     out = Path(out)
-    if RunFolder(out).is_used():
-        raise RunError(f"{out} is not an empty folder; choose a new one for the sweep")
     configs = [dataclasses.replace(base, lam=lam, seed=base.seed + s) for lam in lams for s in range(seeds)]
-    runs = run_jobs({out / run_name(c): c for c in configs}, episodes, eval_seed, backend, workers, progress)
+    try:
+        runs = run_jobs({out / run_name(c): c for c in configs}, episodes, eval_seed, backend, workers, progress,
+                        address)
+    except SweepError as error:
+        finished = [out / run_name(c) for c in configs if out / run_name(c) not in error.failures]
+        if finished:
+            _write_tables(aggregate(finished), out)
+        raise
     rows = aggregate(runs)
     _write_tables(rows, out)
     return rows
@@ -110,29 +137,58 @@ def run_jobs(
     backend: str = "local",
     workers: int | None = None,
     progress: bool = True,
+    address: str | None = None,
 ) -> list[Path]:
-    """Trains and evaluates each config into its run folder (which must not exist yet), ``workers``
-    at a time (default: one per core), locally or on Ray. Returns the run folders."""
+    """Trains and evaluates each config into its run folder, ``workers`` at a time (default: one per
+    core) locally, or on Ray (a local instance, or the cluster at ``address``). A folder that holds
+    an evaluated run of the same config is skipped, and one killed with a checkpoint resumes; a
+    folder that holds another config is refused. Shows jobs done out of jobs. Returns the run
+    folders; ``SweepError`` after all jobs ran if some failed."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
     ray = _import_ray() if backend == "ray" else None
-    for run in jobs:
-        if RunFolder(run).is_used():
-            raise RunError(f"{run} is not an empty folder; choose a new one")
-    arguments = [(dataclasses.asdict(config), str(run.resolve()), episodes, eval_seed) for run, config in jobs.items()]
+    pending = {}
+    for run, config in jobs.items():
+        folder = RunFolder(run)
+        if folder.is_used():
+            if folder.read_config() != config:
+                raise RunError(f"{run} holds a run of another config; choose a new folder")
+            if folder.eval_file.is_file():
+                continue
+        pending[run] = config
+    arguments = [(dataclasses.asdict(config), str(run.resolve()), episodes, eval_seed) for run, config in pending.items()]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(pending), desc="sweep", disable=not progress)
     if ray is not None:
-        ray.init(ignore_reinit_error=True)
-        remote_job = ray.remote(num_cpus=1)(_job)
-        ray.get([remote_job.remote(*job) for job in arguments])
+        outcomes = _run_on_ray(ray, arguments, address, bar)
     else:
-        _run_locally(arguments, workers or min(len(arguments), os.cpu_count() or 1), progress)
+        outcomes = _run_locally(arguments, workers or min(len(arguments), os.cpu_count() or 1) or 1, bar)
+    bar.close()
+    by_path = {str(run.resolve()): run for run in pending}
+    failures = {by_path[out]: error for out, error in outcomes if error is not None}
+    if failures:
+        raise SweepError(failures, len(jobs))
     return list(jobs)
 
 
-def _run_locally(jobs, workers: int, progress: bool) -> list[str]:
+def _run_locally(jobs, workers: int, bar: tqdm) -> list[tuple[str, str | None]]:
+    outcomes = []
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(_job, *job) for job in jobs]
-        return [f.result() for f in tqdm(as_completed(futures), total=len(futures), desc="sweep", disable=not progress)]
+        for future in as_completed([pool.submit(_job, *job) for job in jobs]):
+            outcomes.append(future.result())
+            bar.update()
+    return outcomes
+
+
+def _run_on_ray(ray, jobs, address: str | None, bar: tqdm) -> list[tuple[str, str | None]]:
+    if not ray.is_initialized():
+        ray.init(address=address)
+    remote_job = ray.remote(num_cpus=1)(_job)
+    waiting, outcomes = [remote_job.remote(*job) for job in jobs], []
+    while waiting:
+        done, waiting = ray.wait(waiting, num_returns=1)
+        outcomes.append(ray.get(done[0]))
+        bar.update()
+    return outcomes
 
 
 def _import_ray():
