@@ -32,8 +32,9 @@ def tick_envs(env_class=TickEnv):
     return make_vec_env(lambda: OpCostWrapper(env_class()), n_envs=2, seed=0)
 
 
-def fake_model(steps: int):
-    return SimpleNamespace(num_timesteps=steps, save=lambda path: Path(path).write_bytes(b"model"))
+def fake_model(steps: int, hidden: str = "hidden in the saved episodes"):
+    return SimpleNamespace(num_timesteps=steps, save=lambda path: Path(path).write_bytes(b"model"),
+                           _last_lstm_states=hidden)
 
 
 def checkpoint_at(tmp_path, monkeypatch, envs, steps=40, state=None) -> Checkpoint:
@@ -90,9 +91,10 @@ def test_restore_puts_back_episodes_in_progress_and_the_generators(tmp_path, mon
     checkpoint.save()
     expected = th.rand(3), np.random.rand(3)
 
-    fresh = tick_envs()
+    fresh, loaded = tick_envs(), fake_model(0, hidden="reset by loading")
     fresh.reset()
-    assert restore(RunFolder(tmp_path), fresh)
+    assert restore(RunFolder(tmp_path), fresh, loaded)
+    assert loaded._last_lstm_states == "hidden in the saved episodes"
     th.testing.assert_close(th.rand(3), expected[0])
     np.testing.assert_array_equal(np.random.rand(3), expected[1])
     assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [3, 3]
@@ -105,10 +107,11 @@ def test_restore_puts_back_episodes_in_progress_and_the_generators(tmp_path, mon
 def test_restore_without_env_states_keeps_the_envs(tmp_path, monkeypatch):
     checkpoint = checkpoint_at(tmp_path, monkeypatch, tick_envs())
     checkpoint.save(with_envs=False)
-    fresh = tick_envs()
+    fresh, loaded = tick_envs(), fake_model(0, hidden="reset by loading")
     fresh.reset()
-    assert restore(RunFolder(tmp_path), fresh) is False
+    assert restore(RunFolder(tmp_path), fresh, loaded) is False
     assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [0, 0]
+    assert loaded._last_lstm_states == "reset by loading"  # new episodes start from a reset state
 
 
 @pytest.mark.parametrize("n_envs", [1, 3])
@@ -119,7 +122,7 @@ def test_restore_refuses_env_states_of_another_count(tmp_path, monkeypatch, n_en
     checkpoint_at(tmp_path, monkeypatch, envs).save()
     other = make_vec_env(lambda: OpCostWrapper(TickEnv()), n_envs=n_envs, seed=0)
     other.reset()
-    assert restore(RunFolder(tmp_path), other) is False
+    assert restore(RunFolder(tmp_path), other, fake_model(0)) is False
 
 
 def test_envs_that_lose_their_state_when_pickled_start_new_episodes(tmp_path, monkeypatch):
@@ -129,9 +132,9 @@ def test_envs_that_lose_their_state_when_pickled_start_new_episodes(tmp_path, mo
     checkpoint_at(tmp_path, monkeypatch, envs).save()
     with open(tmp_path / "checkpoints/resume.pkl", "rb") as file:
         assert pickle.load(file)["envs"] is not None  # they pickle, but the copies cannot go on
-    fresh = tick_envs(ForgetfulTickEnv)
+    fresh, loaded = tick_envs(ForgetfulTickEnv), fake_model(0, hidden="reset by loading")
     fresh.reset()
-    assert restore(RunFolder(tmp_path), fresh) is False
+    assert restore(RunFolder(tmp_path), fresh, loaded) is False and loaded._last_lstm_states == "reset by loading"
     assert [monitor.env.unwrapped.tick for monitor in fresh.envs] == [0, 0]
 
 

@@ -233,7 +233,6 @@ def test_curriculum_stages_override_the_env_kwargs():
     [
         (("train", ENV, "--curriculum", "{}"), "--curriculum must be a JSON list, actual value: '{}'"),
         (("train", ENV, "--curriculum", "[1]"), "curriculum must be a list of env_kwargs dicts"),
-        (("train", ENV, "--algo", "recurrent-ppo", "--prediction-coef", 1), "prediction_coef needs algo='opcost-ppo'"),
         (("train", ENV, "--curriculum-after", 2), "curriculum_after must be a success rate in [0, 1]"),
         (("train", "Nope-v0"), "unknown env id 'Nope-v0'"),
         (("train", ENV, "--steps", 0), "steps must be an integer >= 1"),

@@ -2,12 +2,13 @@
 
 A checkpoint is taken between two rollouts and holds, in the run's ``checkpoints/``:
 
-* ``model.zip``: the parameters, the optimizer's state and the last observation and recurrent state;
+* ``model.zip``: the parameters, the optimizer's state and the last observation;
 * ``state.json``: the step count, the training clock, the bonus schedule (when it switched on, its
   window of outcomes and, tuned by dual ascent, its ``lam``) and the curriculum (stage, when each
   passed, the stage's window);
-* ``resume.pkl``: the random generators (torch, numpy, ``random``) and each env's state, episodes in
-  progress included.
+* ``resume.pkl``: the random generators (torch, numpy, ``random``), each env's state, episodes in
+  progress included, and the agent's recurrent state in those episodes (which loading a model
+  resets).
 
 Resumed on the same machine, the run then makes the same updates as an uninterrupted one. An env
 whose state does not survive pickling (ViZDoom's game) starts new episodes instead, as does a run
@@ -68,7 +69,8 @@ class Checkpoint(BaseCallback):
         os.replace(partial, self.run.checkpoint_model_file)
         envs = _env_states(self.envs) if with_envs and self.envs is not None else None
         rng = {"torch": th.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}
-        write_atomic(self.run.resume_file, pickle.dumps({"rng": rng, "envs": envs}))
+        write_atomic(self.run.resume_file,
+                     pickle.dumps({"rng": rng, "envs": envs, "hidden": self.model._last_lstm_states}))
         self.state.update(
             num_timesteps=self.model.num_timesteps,
             train_seconds=self.train_seconds(),
@@ -106,11 +108,12 @@ def _unpickle_env(blob: bytes):
     return pickle.loads(blob)
 
 
-def restore(run: RunFolder, envs: DummyVecEnv) -> bool:
+def restore(run: RunFolder, envs: DummyVecEnv, model) -> bool:
     """Puts the checkpoint's random generators back and, where it holds them, its env states into
-    ``envs`` (``Monitor``-wrapped, as ``make_vec_env`` builds them). Returns whether the envs were
-    restored: if so the model's last observation is theirs and must be kept. Call it after the model
-    is loaded, which reseeds the generators."""
+    ``envs`` (``Monitor``-wrapped, as ``make_vec_env`` builds them) and the recurrent state of their
+    episodes into ``model``. Returns whether the envs were restored: if so the model's last
+    observation is theirs and must be kept. Call it after the model is loaded, which reseeds the
+    generators and resets the recurrent state."""
     with open(run.resume_file, "rb") as file:
         saved = pickle.load(file)
     restored = False
@@ -121,6 +124,7 @@ def restore(run: RunFolder, envs: DummyVecEnv) -> bool:
                 monitor.env = env
                 monitor.rewards = env_state["rewards"]
                 monitor.needs_reset = env_state["needs_reset"]
+            model._last_lstm_states = saved["hidden"]
             restored = True
     th.set_rng_state(saved["rng"]["torch"])
     np.random.set_state(saved["rng"]["numpy"])

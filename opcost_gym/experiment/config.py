@@ -90,11 +90,13 @@ class TrainConfig:
     """Entropy weight of the actor (and of the whole policy for ``recurrent-ppo``)."""
     gate_ent_coef: float = 0.05
     """Entropy weight of the gate; at 0.01 the gate settles on observing before the bonus comes on."""
-    prediction_coef: float = 0.0
+    prediction_coef: float = 1.0
     """Weight of ``OpCostPPO``'s latent-prediction loss (the predictor learns ``phi`` of the next
-    observation); 0 trains the predictor through the return only, as the paper does."""
-    hold_gate: bool = False
-    """Observe on every step, and leave the gate untrained, until the bonus comes on (``opcost-ppo``)."""
+    observation, also while the gate is held); 0 trains the predictor through the return only, as
+    the paper does. ``opcost-ppo`` with the replace rule only: ignored otherwise."""
+    hold_gate: bool = True
+    """Observe on every step, and leave the gate untrained, until a trade-off comes on (``lam > 0``
+    or a constraint); a ``lam = 0`` run keeps it held. ``opcost-ppo`` only: ignored otherwise."""
     hidden_size: int = 128
     """Size of the recurrent state and of the encoder's latent."""
     update_rule: str = "replace"
@@ -135,10 +137,6 @@ class TrainConfig:
             raise ValueError(f"bonus_after must be a success rate in [0, 1], actual value: {self.bonus_after!r}")
         if self.random_gate is not None and not 0 <= self.random_gate <= 1:
             raise ValueError(f"random_gate must be a probability in [0, 1], actual value: {self.random_gate!r}")
-        if self.hold_gate and self.algo != "opcost-ppo":
-            raise ValueError("hold_gate needs algo='opcost-ppo'")
-        if self.prediction_coef and (self.algo != "opcost-ppo" or self.update_rule != "replace"):
-            raise ValueError("prediction_coef needs algo='opcost-ppo' and update_rule='replace'")
         if not isinstance(self.curriculum, list) or not all(isinstance(stage, dict) for stage in self.curriculum):
             raise ValueError(f"curriculum must be a list of env_kwargs dicts, actual value: {self.curriculum!r}")
         if not isinstance(self.curriculum_after, (int, float)) or not math.isfinite(self.curriculum_after):

@@ -74,7 +74,7 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
                 model.policy.load_state_dict(source.policy.state_dict())
             model.set_logger(_logger(run, "progress.csv"))
         elif resuming:
-            model.set_env(env, force_reset=not restore(run, env))
+            model.set_env(env, force_reset=not restore(run, env, model))
             model.set_logger(_logger(run, f"progress_from_{state['num_timesteps']}.csv"))
             if stop is not None:
                 stop.outcomes.extend(state.get("stage_outcomes", []))
@@ -163,6 +163,6 @@ def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
         policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule),
     )
     if config.algo == "opcost-ppo":
-        kwargs.update(gate_ent_coef=config.gate_ent_coef, prediction_coef=config.prediction_coef,
-                      hold_gate=config.hold_gate)
+        kwargs.update(gate_ent_coef=config.gate_ent_coef, hold_gate=config.hold_gate,
+                      prediction_coef=config.prediction_coef if config.update_rule == "replace" else 0.0)
     return kwargs
