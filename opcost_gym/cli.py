@@ -146,12 +146,18 @@ def eval_command(
     episodes: int = typer.Option(100, min=1),
     seed: int = typer.Option(10_000, help="episode i is reset with seed + i"),
     deterministic: bool = typer.Option(False, "--deterministic", help="take each head's likeliest action instead of sampling"),
+    video: int = typer.Option(0, min=0, help="write the first N episodes to RUN/episodes.mp4 (.gif without ffmpeg)"),
 ):
     """Evaluate a run into eval.json (95% intervals) and per-step traces."""
-    from opcost_gym.experiment import evaluate
+    from opcost_gym.experiment import RunFolder, evaluate
 
-    report = _guard(lambda: evaluate(run, episodes=episodes, seed=seed, deterministic=deterministic))
+    if video > episodes:
+        _fail(f"--video must be at most --episodes ({episodes}), actual value: {video}")
+    report = _guard(lambda: evaluate(run, episodes=episodes, seed=seed, deterministic=deterministic, video=video))
     _print_eval(report, run)
+    if video:
+        stem = RunFolder(run).video_stem
+        typer.echo(f"video: {next(p for p in (stem.with_suffix('.mp4'), stem.with_suffix('.gif')) if p.is_file())}")
 
 
 @app.command()

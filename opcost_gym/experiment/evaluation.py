@@ -23,6 +23,7 @@ from opcost_gym.experiment.config import make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.experiment.traces import env_facts
 from opcost_gym.experiment.training import load_model
+from opcost_gym.experiment.video import decision_frame, scene_and_view, write_video
 
 __all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "prediction_rate_by", "FRAME_EVERY"]
 
@@ -69,28 +70,37 @@ def episode_steps(model, env: gym.Env, seed: int, deterministic: bool = True) ->
         yield facts, action, info
 
 
-def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = False) -> dict[str, Any]:
+def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = False, video: int = 0
+             ) -> dict[str, Any]:
     """Plays ``episodes`` episodes of the run's model (episode ``i`` reset with ``seed + i``) and writes
-    ``eval.json``, ``traces.csv`` (one row per step) and, for pixel envs, ``frames.npz``.
+    ``eval.json``, ``traces.csv`` (one row per step), for pixel envs ``frames.npz`` and, with
+    ``video``, the first ``video`` episodes as ``episodes.mp4`` (or ``.gif``), a frame per step
+    (``opcost_gym.experiment.video``).
 
     Actions are sampled from the policy as trained (the model's random generators seeded with
     ``seed``), or with ``deterministic`` the likeliest of each head: an argmax gate is another gate,
     one that observes whenever observing is the likelier choice."""
     if episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, actual value: {episodes!r}")
+    if not 0 <= video <= episodes:
+        raise ValueError(f"video must be an integer in [0, episodes], actual value: {video!r}")
     run = RunFolder(run)
     config = run.read_config()
     model = load_model(run)
     model.set_random_seed(seed)
-    env = make_env(config)
+    env = make_env(config, render_mode="rgb_array") if video else make_env(config)
     pathway_names = [p.name for p in env.get_wrapper_attr("pathways")]
     has_screen = "screen" in env.observation_space.spaces
     rows: list[dict[str, Any]] = []
     frames, frame_observed, frame_rows = [], [], []
+    video_frames: list[np.ndarray] = []
     results = []
     for episode in range(episodes):
-        return_ext, info = 0.0, {}
+        return_ext, info, decisions = 0.0, {}, []
         for step, (facts, action, info) in enumerate(episode_steps(model, env, seed + episode, deterministic)):
+            if episode < video:
+                decisions.append(bool(info["observed"]))
+                video_frames.append(decision_frame(*scene_and_view(env), decisions))
             return_ext += info["reward_ext"]
             rows.append({
                 "episode": episode, "step": step, **facts,
@@ -120,6 +130,8 @@ def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool 
     if frames:
         np.savez_compressed(run.frames_file, frames=np.stack(frames), observed=np.array(frame_observed),
                             trace_row=np.array(frame_rows))
+    if video_frames:
+        write_video(video_frames, run.video_stem)
     return report
 
 

@@ -52,6 +52,7 @@ class RunFolder:
         self.eval_file = self.path / "eval.json"
         self.traces_file = self.path / "traces.csv"
         self.frames_file = self.path / "frames.npz"
+        self.video_stem = self.path / "episodes"  # .mp4, or .gif
         self.monitor_dir = self.path / "monitor"
         self.checkpoint_dir = self.path / "checkpoints"
         self.checkpoint_model_file = self.checkpoint_dir / "model.zip"

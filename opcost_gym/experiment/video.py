@@ -1,0 +1,68 @@
+"""Episode videos: what the agent saw, and when it looked away.
+
+Each frame is the scene (the whole MiniGrid grid, or the ViZDoom screen) beside, for MiniGrid, the
+view the agent's encoder received (greyed out on predicted steps, when it received nothing), inside
+a border green for an observed step and orange for a predicted one, over a strip of the last
+decisions. ``write_video`` encodes MP4 where imageio's ffmpeg plugin is installed, else a GIF.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import imageio.v3 as iio
+import numpy as np
+
+__all__ = ["decision_frame", "scene_and_view", "write_video", "OBSERVED_COLOUR", "PREDICTED_COLOUR"]
+
+OBSERVED_COLOUR = np.array([46, 160, 67], np.uint8)
+PREDICTED_COLOUR = np.array([230, 130, 20], np.uint8)
+BORDER = 8
+STRIP = 16
+STRIP_STEPS = 48
+
+
+def scene_and_view(env: gym.Env) -> tuple[np.ndarray, np.ndarray | None]:
+    """The env's rendered scene and, for MiniGrid, the agent's rendered point of view."""
+    world = env.unwrapped
+    if hasattr(world, "get_pov_render"):
+        return world.get_full_render(highlight=True, tile_size=world.tile_size), world.get_pov_render(world.tile_size)
+    return np.asarray(env.render()), None
+
+
+def decision_frame(scene: np.ndarray, view: np.ndarray | None, decisions: list[bool]) -> np.ndarray:
+    """One video frame; ``decisions`` holds whether each step so far observed, the last one shown."""
+    observed = decisions[-1]
+    panels = [scene]
+    if view is not None:
+        seen = view if observed else (0.25 * view + 0.75 * 128).astype(np.uint8)
+        pad = np.full((max(scene.shape[0] - seen.shape[0], 0), seen.shape[1], 3), 255, np.uint8)
+        panels.append(np.concatenate([seen, pad]) if pad.size else seen)
+    height = max(panel.shape[0] for panel in panels)
+    panels = [np.pad(p, ((0, height - p.shape[0]), (0, 0), (0, 0)), constant_values=255) for p in panels]
+    body = np.concatenate(panels, axis=1)
+    colour = OBSERVED_COLOUR if observed else PREDICTED_COLOUR
+    framed = np.empty((body.shape[0] + 2 * BORDER, body.shape[1] + 2 * BORDER, 3), np.uint8)
+    framed[:] = colour
+    framed[BORDER:-BORDER, BORDER:-BORDER] = body
+    strip = np.full((STRIP, framed.shape[1], 3), 255, np.uint8)
+    cell = framed.shape[1] / STRIP_STEPS
+    for i, step_observed in enumerate(decisions[-STRIP_STEPS:]):
+        strip[2:-2, int(i * cell) + 1:int((i + 1) * cell) - 1] = OBSERVED_COLOUR if step_observed else PREDICTED_COLOUR
+    frame = np.concatenate([framed, strip])
+    height, width = (-frame.shape[0]) % 16, (-frame.shape[1]) % 16  # video codecs want multiples of 16
+    return np.pad(frame, ((0, height), (0, width), (0, 0)), constant_values=255)
+
+
+def write_video(frames: list[np.ndarray], stem: Path, fps: int = 8) -> Path:
+    """Writes ``frames`` to ``stem.mp4``, or to ``stem.gif`` where no MP4 encoder is installed."""
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        path = stem.with_suffix(".gif")
+        iio.imwrite(path, np.stack(frames), duration=1000 / fps, loop=0)
+        return path
+    path = stem.with_suffix(".mp4")
+    iio.imwrite(path, np.stack(frames), plugin="FFMPEG", fps=fps, codec="libx264")
+    return path
