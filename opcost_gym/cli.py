@@ -38,6 +38,11 @@ class Backend(str, Enum):
     ray = "ray"
 
 
+class VideoFormat(str, Enum):
+    mp4 = "mp4"
+    gif = "gif"
+
+
 def _fail(message: str) -> None:
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(2)
@@ -147,13 +152,15 @@ def eval_command(
     seed: int = typer.Option(10_000, help="episode i is reset with seed + i"),
     deterministic: bool = typer.Option(False, "--deterministic", help="take each head's likeliest action instead of sampling"),
     video: int = typer.Option(0, min=0, help="write the first N episodes to RUN/episodes.mp4 (.gif without ffmpeg)"),
+    video_format: VideoFormat = typer.Option(VideoFormat.mp4, help="mp4, or gif (for a README)"),
 ):
     """Evaluate a run into eval.json (95% intervals) and per-step traces."""
     from opcost_gym.experiment import RunFolder, evaluate
 
     if video > episodes:
         _fail(f"--video must be at most --episodes ({episodes}), actual value: {video}")
-    report = _guard(lambda: evaluate(run, episodes=episodes, seed=seed, deterministic=deterministic, video=video))
+    report = _guard(lambda: evaluate(run, episodes=episodes, seed=seed, deterministic=deterministic, video=video,
+                                     video_format=video_format.value))
     _print_eval(report, run)
     if video:
         stem = RunFolder(run).video_stem

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from opcost_gym.experiment import RunFolder, read_traces
-from opcost_gym.experiment.video import BORDER, OBSERVED_COLOUR, PREDICTED_COLOUR, decision_frame, scene_and_view
+from opcost_gym.experiment.video import (BORDER, OBSERVED_COLOUR, PREDICTED_COLOUR, decision_frame, scene_and_view,
+                                         write_video)
 from tests.test_cli import ENV, TINY, invoke
 
 
@@ -65,9 +66,20 @@ def test_eval_video_falls_back_to_a_gif_without_ffmpeg(run, tmp_path, monkeypatc
     assert border_decisions(frames[..., :3]) == [bool(row["observed"]) for row in read_traces(copy)]
 
 
+def test_eval_video_as_a_gif_on_request(run, tmp_path):
+    copy = copy_of(run, tmp_path)
+    result = invoke("eval", copy, "--episodes", 1, "--video", 1, "--video-format", "gif")
+    assert result.exit_code == 0 and f"video: {copy / 'episodes.gif'}" in result.output
+    assert not (copy / "episodes.mp4").exists()
+
+
 def test_eval_video_bad_input(run):
     result = invoke("eval", run, "--episodes", 2, "--video", 3)
     assert result.exit_code == 2 and "error: --video must be at most --episodes (2), actual value: 3" in result.output
+    result = invoke("eval", run, "--video", 1, "--video-format", "avi")
+    assert result.exit_code == 2 and "'avi' is not one of 'mp4', 'gif'" in " ".join(result.output.replace("│", " ").split())
+    with pytest.raises(ValueError, match="^video_format must be one of"):
+        write_video([np.zeros((16, 16, 3), np.uint8)], run / "episodes", video_format="avi")
 
 
 def test_a_frame_shows_the_scene_the_view_and_the_strip_of_decisions():

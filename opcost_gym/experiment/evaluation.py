@@ -70,12 +70,12 @@ def episode_steps(model, env: gym.Env, seed: int, deterministic: bool = True) ->
         yield facts, action, info
 
 
-def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = False, video: int = 0
-             ) -> dict[str, Any]:
+def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = False, video: int = 0,
+             video_format: str = "mp4") -> dict[str, Any]:
     """Plays ``episodes`` episodes of the run's model (episode ``i`` reset with ``seed + i``) and writes
     ``eval.json``, ``traces.csv`` (one row per step), for pixel envs ``frames.npz`` and, with
-    ``video``, the first ``video`` episodes as ``episodes.mp4`` (or ``.gif``), a frame per step
-    (``opcost_gym.experiment.video``).
+    ``video``, the first ``video`` episodes as ``episodes.mp4`` (``video_format="gif"``, or without
+    ffmpeg: ``episodes.gif``), a frame per step (``opcost_gym.experiment.video``).
 
     Actions are sampled from the policy as trained (the model's random generators seeded with
     ``seed``), or with ``deterministic`` the likeliest of each head: an argmax gate is another gate,
@@ -131,7 +131,7 @@ def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool 
         np.savez_compressed(run.frames_file, frames=np.stack(frames), observed=np.array(frame_observed),
                             trace_row=np.array(frame_rows))
     if video_frames:
-        write_video(video_frames, run.video_stem)
+        write_video(video_frames, run.video_stem, video_format=video_format)
     return report
 
 

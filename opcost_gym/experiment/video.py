@@ -14,7 +14,7 @@ import gymnasium as gym
 import imageio.v3 as iio
 import numpy as np
 
-__all__ = ["decision_frame", "scene_and_view", "write_video", "OBSERVED_COLOUR", "PREDICTED_COLOUR"]
+__all__ = ["decision_frame", "scene_and_view", "write_video", "VIDEO_FORMATS", "OBSERVED_COLOUR", "PREDICTED_COLOUR"]
 
 OBSERVED_COLOUR = np.array([46, 160, 67], np.uint8)
 PREDICTED_COLOUR = np.array([230, 130, 20], np.uint8)
@@ -55,11 +55,19 @@ def decision_frame(scene: np.ndarray, view: np.ndarray | None, decisions: list[b
     return np.pad(frame, ((0, height), (0, width), (0, 0)), constant_values=255)
 
 
-def write_video(frames: list[np.ndarray], stem: Path, fps: int = 8) -> Path:
-    """Writes ``frames`` to ``stem.mp4``, or to ``stem.gif`` where no MP4 encoder is installed."""
+VIDEO_FORMATS = ("mp4", "gif")
+
+
+def write_video(frames: list[np.ndarray], stem: Path, fps: int = 8, video_format: str = "mp4") -> Path:
+    """Writes ``frames`` to ``stem.mp4``, or to ``stem.gif`` where asked or where no MP4 encoder is
+    installed."""
+    if video_format not in VIDEO_FORMATS:
+        raise ValueError(f"video_format must be one of {VIDEO_FORMATS}, actual value: {video_format!r}")
     try:
         import imageio_ffmpeg  # noqa: F401
     except ImportError:
+        video_format = "gif"
+    if video_format == "gif":
         path = stem.with_suffix(".gif")
         iio.imwrite(path, np.stack(frames), duration=1000 / fps, loop=0)
         return path
