@@ -26,7 +26,7 @@ app = typer.Typer(
 )
 
 DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
-DEMO_LAMS = (0.0, 0.015)
+DEMO_FORKS = {"target_prediction0.5": {"target_prediction": 0.5}, "min_success0.9": {"min_success": 0.9}}
 JSON_FIELDS = {"env_kwargs": dict, "curriculum": list}
 FLAGS = {"fork_from": "--from"}
 _OPTION_TYPES = {"str": str, "int": int, "float": float, "bool": bool, "float | None": Optional[float],
@@ -207,27 +207,40 @@ def sweep(
 
 @app.command()
 def demo(
-    steps: int = typer.Option(120_000, min=1, help="env steps per run"),
+    base_steps: int = typer.Option(100_000, min=1, help="env steps of the lam = 0 base run"),
+    fork_steps: int = typer.Option(50_000, min=1, help="env steps of each trade-off forked from it"),
     episodes: int = typer.Option(50, min=1, help="evaluation episodes per run"),
+    solved_at: float = typer.Option(0.8, min=0.0, max=1.0, help="evaluation success the base needs to be forked"),
     out: Path = typer.Option(Path("runs/demo"), help="demo folder (replaced if it holds an earlier demo)"),
 ):
-    """Train lam = 0 and lam = 0.015 on Dynamic-Obstacles side by side, evaluate them and plot."""
+    """Train a lam = 0 base on Dynamic-Obstacles, fork two trade-offs set directly from it (a
+    prediction budget of 0.5, and a success floor of 0.9) side by side, evaluate them and plot."""
     import shutil
 
-    from opcost_gym.experiment import TrainConfig, plot_runs, run_name
-    from opcost_gym.experiment import sweep as run_sweep
+    from opcost_gym.experiment import TrainConfig, plot_runs, run_jobs
+    from opcost_gym.experiment.sweep import aggregate
 
-    base = TrainConfig(DEMO_ENV, steps=steps, bonus_after=0.8, n_envs=16)
-    runs = [out / run_name(dataclasses.replace(base, lam=lam)) for lam in DEMO_LAMS]
-    demo_files = {run.name for run in runs} | {"figures", "sweep.csv", "sweep.md", "demo.json"}
+    base = TrainConfig(DEMO_ENV, steps=base_steps, n_envs=16, bonus_after=0.9)
+    forks = {name: dataclasses.replace(base, steps=fork_steps, bonus_after=solved_at, fork_from=str(out / "base"),
+                                       cost_form="charge", lam_kp=0.5, **constraint)
+             for name, constraint in DEMO_FORKS.items()}
+    runs = [out / "base", *(out / name for name in forks)]
+    demo_files = {run.name for run in runs} | {"figures", "demo.md", "demo.json"}
     if out.is_dir() and {path.name for path in out.iterdir()} <= demo_files:
         shutil.rmtree(out)  # an earlier demo, finished or not
-    typer.echo(f"demo: {DEMO_ENV}, lam {DEMO_LAMS}, {steps} steps each, bonus on at success 0.8; about 4 minutes on 2 cores")
+    typer.echo(f"demo: {DEMO_ENV}; a lam = 0 base ({base_steps} steps), then forked from it for {fork_steps} steps "
+               f"each: {', '.join(DEMO_FORKS)}; about 4 minutes on 2 cores")
     start = time.perf_counter()
-    rows = _guard(lambda: run_sweep(base, list(DEMO_LAMS), 1, out, episodes=episodes))
+    _guard(lambda: run_jobs({runs[0]: base}, episodes=episodes, workers=1))
+    _guard(lambda: run_jobs({out / name: config for name, config in forks.items()}, episodes=episodes, workers=2))
     written, _ = plot_runs(runs, out / "figures")
+    rows = [{"run": run.name, **row} for run in runs for row in aggregate([run])]
+    lines = ["| run | success | prediction rate | energy |", "|---|---|---|---|"]
+    lines += [f"| {row['run']} | {row['success_mean']:.2f} | {row['prediction_rate_mean']:.2f} | {row['energy_mean']:.1f} |"
+              for row in rows]
+    (out / "demo.md").write_text("\n".join(lines) + "\n")
     (out / "demo.json").write_text(json.dumps({"rows": rows, "seconds": time.perf_counter() - start}, indent=2))
-    typer.echo((out / "sweep.md").read_text())
+    typer.echo("\n".join(lines))
     for path in written:
         typer.echo(f"figure: {path}")
     typer.echo(f"done in {time.perf_counter() - start:.0f} s")

@@ -14,7 +14,7 @@ import torch as th
 import typer
 from typer.testing import CliRunner
 
-from opcost_gym.cli import DEMO_LAMS, app
+from opcost_gym.cli import DEMO_FORKS, app
 from opcost_gym.sb3 import OpCostPPO
 from opcost_gym.experiment import TrainConfig, evaluate, make_env
 from opcost_gym.experiment.config import field_help
@@ -342,16 +342,25 @@ def test_sweep_tabulates_two_lams(tmp_path):
         assert (out / name / "eval.json").is_file()
 
 
-def test_demo_trains_evaluates_and_plots(tmp_path):
+def test_demo_trains_a_base_forks_two_trade_offs_evaluates_and_plots(tmp_path):
     out = tmp_path / "demo"
-    result = invoke("demo", "--steps", 32, "--episodes", 2, "--out", out)
+    args = ("demo", "--base-steps", 32, "--fork-steps", 32, "--episodes", 2, "--solved-at", 0, "--out", out)
+    result = invoke(*args)
     assert result.exit_code == 0, result.output
-    for lam in DEMO_LAMS:
-        assert (out / f"lam{lam:g}_seed0" / "eval.json").is_file()
+    for name in ("base", *DEMO_FORKS):
+        assert (out / name / "eval.json").is_file()
+    for name, constraint in DEMO_FORKS.items():
+        config = TrainConfig(**json.loads((out / name / "config.json").read_text())["config"])
+        assert config.fork_from == str(out / "base") and config.cost_form == "charge"
+        assert {key: getattr(config, key) for key in constraint} == constraint
     assert png_size(out / "figures" / "learning_curves.png") == (2000, 400)
-    assert "figure:" in result.output and (out / "sweep.md").is_file()
-    again = invoke("demo", "--steps", 32, "--episodes", 2, "--out", out)  # replaces the earlier demo
+    table = (out / "demo.md").read_text().splitlines()
+    assert [line.split("|")[1].strip() for line in table[2:]] == ["base", *DEMO_FORKS]
+    assert "figure:" in result.output
+    again = invoke(*args)  # replaces the earlier demo
     assert again.exit_code == 0, again.output
+    refused = invoke("demo", "--base-steps", 32, "--fork-steps", 32, "--episodes", 2, "--out", tmp_path / "unsolved")
+    assert refused.exit_code == 2 and "is not solved" in refused.output
 
 
 def test_wilson_interval_for_the_success_rate():
