@@ -152,8 +152,11 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(
                 f"env observation keys {clash} clash with the keys the wrapper adds, {added_keys}; rename them"
             )
-        self._fixed_ticks = [None if p.random_time else p.time_cost for p in self.pathways]
-        self._random_time = None in self._fixed_ticks
+        fixed_ticks = [None if p.random_time else p.time_cost for p in self.pathways]
+        self._random_time = None in fixed_ticks
+        self._op_facts = [(p.observes, p.energy_cost, reward, ticks)
+                          for p, reward, ticks in zip(self.pathways, self._ops_rewards, fixed_ticks)]
+        self._op_values = [np.int64(i) for i in range(len(self.pathways))]  # immutable, safe to share
         added = {
             "observed": spaces.MultiBinary(1),
             "op": spaces.Discrete(len(self.pathways)),
@@ -174,7 +177,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._observed_flags = (np.zeros(1, np.int8), np.ones(1, np.int8))
         self._reset_op = next(i for i, p in enumerate(self.pathways) if p.observes)
         self._last_obs = self._zero_obs
-        self._episode = _EpisodeTally(len(self.pathways))
+        self._episode = _EpisodeTally(self.pathways)
 
     @property
     def cost_form(self) -> str:
@@ -208,17 +211,16 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._last_obs = obs
-        self._episode = _EpisodeTally(len(self.pathways))
+        self._episode = _EpisodeTally(self.pathways)
         return self._augment(obs, self._reset_op, True, _fresh_copy(self._zero_prev_action), 0), info
 
     def step(self, action):
         op, env_action = self._split_action(action)
-        pathway = self.pathways[op]
+        observes, energy, reward_ops, time_cost = self._op_facts[op]
         delay_action = env_action if self._delay_action is None else self._delay_action
 
-        time_cost = self._fixed_ticks[op]
         if time_cost is None:
-            time_cost = pathway.time_cost.sample(self.np_random)
+            time_cost = self.pathways[op].time_cost.sample(self.np_random)
         obs, reward_ext, terminated, truncated, info = self.env.step(env_action)
         reward_ext = float(reward_ext)
         ticks = 1
@@ -227,33 +229,42 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             reward_ext += float(reward)
             ticks += 1
 
-        if pathway.observes:
+        if observes:
             self._last_obs = obs
             delivered = obs
         else:
             delivered = _fresh_copy(self._last_obs if self.masked_obs == "last" else self._zero_obs)
-        if self._flatten_prev_action:
+        if self._discrete_inner:
+            prev_action = env_action  # an int
+        elif self._flatten_prev_action:
             prev_action = spaces.flatten(self.env.action_space, env_action)
         else:
             prev_action = _fresh_copy(env_action)
 
-        reward_ops = self._ops_rewards[op]
-        self._episode.add(op, pathway.observes, ticks, pathway.energy_cost)
+        self._episode.op_counts[op] += 1
+        self._episode.ticks += ticks
         info = {
             **info,
             "reward_ext": reward_ext,
             "reward_ops": reward_ops,
             "op": op,
-            "observed": pathway.observes,
+            "observed": observes,
             "ticks": ticks,
-            "energy": pathway.energy_cost,
+            "energy": energy,
         }
         if terminated or truncated:
-            info["opcost_episode"] = self._episode.summary([p.name for p in self.pathways])
+            info["opcost_episode"] = self._episode.summary()
         reward = reward_ext + self._lam * reward_ops
-        return self._augment(delivered, op, pathway.observes, prev_action, ticks), reward, terminated, truncated, info
+        return self._augment(delivered, op, observes, prev_action, ticks), reward, terminated, truncated, info
 
     def _split_action(self, action) -> tuple[int, Any]:
+        if self._discrete_inner:  # the common case, checked without a loop
+            items = action.tolist() if type(action) is np.ndarray else action
+            if type(items) in (list, tuple) and len(items) == 2:
+                op, env_action = items
+                (op_low, op_high), (low, high) = self._bounds
+                if type(op) is int and type(env_action) is int and op_low <= op < op_high and low <= env_action < high:
+                    return op, env_action
         if self._bounds is not None:
             values = np.asarray(action)
             items = values.tolist() if values.shape == self._action_shape else ()
@@ -268,7 +279,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def _augment(self, obs, op: int, observed: bool, prev_action, ticks: int) -> dict[str, Any]:
         augmented = dict(obs) if self._merge_obs else {"obs": obs}
         augmented["observed"] = self._observed_flags[observed].copy()
-        augmented["op"] = np.int64(op)
+        augmented["op"] = self._op_values[op]
         augmented["prev_action"] = prev_action
         if self._random_time:
             augmented[TICKS_KEY] = np.int64(ticks)
@@ -287,29 +298,22 @@ def _fresh_copy(value):
 
 
 class _EpisodeTally:
-    """Per-episode counts behind ``info["opcost_episode"]``."""
+    """Per-episode counts behind ``info["opcost_episode"]``: the steps of each pathway and the ticks."""
 
-    def __init__(self, n_pathways: int):
-        self.steps = 0
-        self.observed = 0
+    def __init__(self, pathways: Sequence[Pathway]):
+        self.pathways = pathways
+        self.op_counts = [0] * len(pathways)
         self.ticks = 0
-        self.energy = 0.0
-        self.op_counts = [0] * n_pathways
 
-    def add(self, op: int, observed: bool, ticks: int, energy: float) -> None:
-        self.steps += 1
-        self.observed += int(observed)
-        self.ticks += ticks
-        self.energy += energy
-        self.op_counts[op] += 1
-
-    def summary(self, names: Sequence[str]) -> dict[str, Any]:
+    def summary(self) -> dict[str, Any]:
+        steps = sum(self.op_counts)
+        observed = sum(n for n, p in zip(self.op_counts, self.pathways) if p.observes)
         return {
-            "steps": self.steps,
+            "steps": steps,
             "ticks": self.ticks,
-            "energy": self.energy,
-            "prediction_rate": 1.0 - self.observed / self.steps,
-            "op_counts": dict(zip(names, self.op_counts)),
+            "energy": float(sum(n * p.energy_cost for n, p in zip(self.op_counts, self.pathways))),
+            "prediction_rate": 1.0 - observed / steps,
+            "op_counts": {p.name: n for p, n in zip(self.pathways, self.op_counts)},
         }
 
 
