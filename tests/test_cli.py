@@ -276,7 +276,7 @@ def test_a_sweep_on_a_local_ray_instance_tabulates_its_jobs(tmp_path):
     assert result.exit_code == 0, result.output
     assert "sweep: 100%" in result.output and "2/2" in result.output
     table = (out / "sweep.md").read_text().splitlines()
-    assert table[2].startswith("| 0 | 2 | 4 |")
+    assert table[2].startswith("| 0 | 2 | 4 |") and "n/a" not in table[2]
     assert all((out / f"lam0_seed{seed}" / "eval.json").is_file() for seed in (0, 1))
 
 
@@ -336,6 +336,7 @@ def test_sweep_tabulates_two_lams(tmp_path):
     table = (out / "sweep.md").read_text().splitlines()
     assert table[0].startswith("| λ | seeds | episodes | success | return_ext | prediction_rate | energy |")
     assert [line.split("|")[1].strip() for line in table[2:]] == ["0", "0.2"]
+    assert table[2].count("± n/a") == 4 and "± 0.000" not in table[2]  # no spread over one seed
     csv_lines = (out / "sweep.csv").read_text().splitlines()
     assert len(csv_lines) == 3 and csv_lines[0].startswith("lam,seeds,episodes,success_mean")
     for name in ("lam0_seed0", "lam0.2_seed0"):

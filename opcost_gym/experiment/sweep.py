@@ -66,7 +66,8 @@ def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> tup
 
 
 def aggregate(runs: list[Path]) -> list[dict[str, Any]]:
-    """One row per ``lam``: the mean and standard deviation over seeds of each run's evaluation means."""
+    """One row per ``lam``: the mean and standard deviation over seeds of each run's evaluation means
+    (``sweep.md`` writes "n/a" for the spread of a single seed)."""
     by_lam: dict[float, list[dict[str, Any]]] = {}
     for run in map(RunFolder, runs):
         by_lam.setdefault(run.read_config().lam, []).append(run.read_eval())
@@ -93,7 +94,8 @@ def _write_tables(rows: list[dict[str, Any]], out: Path) -> None:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
         cells = [f"{row['lam']:g}", str(row["seeds"]), str(row["episodes"])]
-        cells += [f"{row[f'{c}_mean']:.3f} ± {row[f'{c}_std']:.3f}" for c in _COLUMNS if f"{c}_mean" in fields]
+        spread = (lambda c: f" ± {row[f'{c}_std']:.3f}") if row["seeds"] > 1 else (lambda c: " ± n/a")
+        cells += [f"{row[f'{c}_mean']:.3f}{spread(c)}" for c in _COLUMNS if f"{c}_mean" in fields]
         lines.append("| " + " | ".join(cells) + " |")
     (out / "sweep.md").write_text("\n".join(lines) + "\n")
 
