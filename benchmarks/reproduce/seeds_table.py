@@ -1,20 +1,25 @@
 """Tabulates the Dynamic-Obstacles runs on seeds (``benchmarks/results/dynamic_obstacles_seeds/``):
 the lam = 0 base runs of each recipe, and the forks of each seed's base with each objective. Prints
-markdown: a row per seed, then the mean and the worst seed.
+markdown: a row per recipe or objective, with the mean and the worst seed; ``--figures`` also draws
+each tuned objective's learning curves (lam among them) over its seeds.
 
-    python benchmarks/reproduce/seeds_table.py
+    python benchmarks/reproduce/seeds_table.py [--figures]
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
+import re
 from pathlib import Path
 
 import numpy as np
 
-from opcost_gym.experiment import RunError, RunFolder
+from opcost_gym.experiment import RunError, RunFolder, learning_curves
 
 SEEDS = Path(__file__).resolve().parents[1] / "results" / "dynamic_obstacles_seeds"
+BASES = ("free_gate", "hold_gate", "base_held", "base_held_predloss")
+FORKS = ("forks_predloss", "forks_held")
 
 
 def last_logged(run: Path, key: str) -> float | None:
@@ -33,49 +38,67 @@ def seed_rows(group: Path) -> list[dict]:
             report = folder.read_eval()
         except RunError:
             continue
+        summary = folder.read_summary()
         rows.append({
             "seed": config.seed,
-            "solved_at": folder.read_summary()["bonus_switched_at"],
+            "target": config.target_prediction,
+            "solved_at": summary["bonus_switched_at"],
+            "minutes": summary["train_seconds"] / 60,
             "success": report["success"]["mean"],
             "prediction": report["prediction_rate"]["mean"],
             "lam": last_logged(run, "opcost/lam"),
-            "rolling": last_logged(run, "opcost/constraint"),
         })
     return rows
 
 
 def base_table() -> list[str]:
-    lines = ["| recipe | seed | solved at (rolling success 0.9) | success | prediction rate |", "|---|---|---|---|---|"]
-    for group in ("free_gate", "hold_gate"):
+    lines = ["| recipe | solved (rolling success 0.9 by 150k) | solved at, per seed | success: mean (worst) | "
+             "prediction rate | train min per seed |", "|---|---|---|---|---|---|"]
+    for group in BASES:
         rows = seed_rows(SEEDS / group)
-        for row in rows:
-            solved = "never" if row["solved_at"] is None else f"{row['solved_at'] / 1000:.0f}k"
-            lines.append(f"| {group} | {row['seed']} | {solved} | {row['success']:.2f} | {row['prediction']:.2f} |")
-        if rows:
-            solved = sum(row["solved_at"] is not None for row in rows)
-            success = [row["success"] for row in rows]
-            lines.append(f"| **{group}** | {len(rows)} seeds | **{solved} of {len(rows)}** | mean {np.mean(success):.2f}, "
-                         f"worst {min(success):.2f} | mean {np.mean([row['prediction'] for row in rows]):.2f} |")
+        if not rows:
+            continue
+        solved = sum(row["solved_at"] is not None for row in rows)
+        steps = ", ".join("never" if row["solved_at"] is None else f"{row['solved_at'] / 1000:.0f}k" for row in rows)
+        success = [row["success"] for row in rows]
+        lines.append(f"| {group} | **{solved} of {len(rows)}** | {steps} | {np.mean(success):.2f} ({min(success):.2f}) | "
+                     f"{np.mean([row['prediction'] for row in rows]):.2f} | {np.mean([row['minutes'] for row in rows]):.1f} |")
     return lines
 
 
-def fork_table() -> list[str]:
-    lines = ["| objective | seeds | success: mean (worst) | prediction rate: mean (lowest) | per seed (success @ prediction) | final λ |",
-             "|---|---|---|---|---|---|"]
-    for group in sorted((SEEDS / "forks").glob("*")):
+def fork_table(forks: str) -> list[str]:
+    lines = ["| objective | seeds | success: mean (worst) | prediction rate: mean (range) | within 0.03 of the target | "
+             "per seed (success @ prediction) | final λ, per seed | train min per seed |",
+             "|---|---|---|---|---|---|---|---|"]
+    for group in sorted((SEEDS / forks).glob("*")):
         rows = seed_rows(group)
         if not rows:
             continue
         success = [row["success"] for row in rows]
         prediction = [row["prediction"] for row in rows]
+        target = rows[0]["target"]
+        within = "" if target is None else f"{sum(abs(p - target) <= 0.03 for p in prediction)} of {len(rows)}"
         per_seed = ", ".join(f"{row['seed']}: {row['success']:.2f} @ {row['prediction']:.2f}" for row in rows)
         lams = ", ".join(f"{row['lam']:.3f}" for row in rows if row["lam"] is not None)
         lines.append(f"| {group.name} | {len(rows)} | {np.mean(success):.2f} ({min(success):.2f}) | "
-                     f"{np.mean(prediction):.2f} ({min(prediction):.2f}) | {per_seed} | {lams} |")
+                     f"{np.mean(prediction):.2f} ({min(prediction):.2f} to {max(prediction):.2f}) | {within} | {per_seed} | "
+                     f"{lams} | {np.mean([row['minutes'] for row in rows]):.1f} |")
     return lines
 
 
+def draw_figures(forks: str) -> None:
+    for group in sorted((SEEDS / forks).glob("*")):
+        if re.search(r"target|minsuccess", group.name):
+            runs = sorted(path.parent for path in group.glob("*/model.zip"))
+            learning_curves(runs, SEEDS / forks / "figures" / f"{group.name}_learning_curves.png")
+
+
 if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--figures", action="store_true", help="draw the tuned objectives' learning curves")
+    args = parser.parse_args()
     print("\n".join(base_table()))
-    print()
-    print("\n".join(fork_table()))
+    for forks in FORKS:
+        print(f"\n{forks}:\n" + "\n".join(fork_table(forks)))
+        if args.figures:
+            draw_figures(forks)
