@@ -660,3 +660,13 @@ def test_constrained_lam_defaults_and_what_it_passes_on(capsys):
     feed_episodes(schedule, [{"episode": {"r": 4.5, "l": 1}}])  # a return of 4.5 passes after_success=4
     assert schedule.metric == "return" and schedule.switched_at == 7
     assert capsys.readouterr().out == "BonusSchedule: lam switched on at step 7\n"
+
+
+def test_a_gate_start_sets_an_untrained_gates_probabilities():
+    model = OpCostPPO(OpCostPolicy, tick_vec_env(n_envs=2), n_steps=8, batch_size=16, device="cpu",
+                      policy_kwargs=dict(hidden_size=8))
+    model.policy.set_gate_start(model.observing_pathway, 0.9)
+    probabilities = th.softmax(model.policy.gate_net(th.zeros(2, 8)), dim=1)
+    th.testing.assert_close(probabilities, th.tensor([[0.9, 0.1], [0.9, 0.1]]))
+    with pytest.raises(ValueError, match=r"^probability must lie in \(0, 1\), actual value: 1.0$"):
+        model.policy.set_gate_start(0, 1.0)

@@ -234,6 +234,7 @@ def test_curriculum_stages_override_the_env_kwargs():
         (("train", ENV, "--curriculum", "{}"), "--curriculum must be a JSON list, actual value: '{}'"),
         (("train", ENV, "--curriculum", "[1]"), "curriculum must be a list of env_kwargs dicts"),
         (("train", ENV, "--curriculum-after", 2), "curriculum_after must be a success rate in [0, 1]"),
+        (("train", ENV, "--gate-start-observe", 1), "gate_start_observe must be a probability in (0, 1), actual value: 1.0"),
         (("train", "Nope-v0"), "unknown env id 'Nope-v0'"),
         (("train", ENV, "--steps", 0), "steps must be an integer >= 1"),
         (("train", ENV, "--lam", -1), "lam must be a finite number >= 0"),
@@ -524,3 +525,10 @@ def test_a_fork_of_an_unfinished_run_is_refused(base_run, tmp_path):
     (unfinished / "config.json").write_text((base_run / "config.json").read_text())
     result = invoke("train", ENV, *TINY, "--from", unfinished, "--out", tmp_path / "fork")
     assert result.exit_code == 2 and "it has not finished training" in result.output
+
+
+def test_a_held_gate_starts_from_the_given_observe_probability(tmp_path):
+    run = tmp_path / "run"
+    assert invoke("train", ENV, "--steps", 32, *TINY, "--gate-start-observe", 0.8, "--out", run).exit_code == 0
+    bias = OpCostPPO.load(run / "model.zip").policy.gate_net[-1].bias  # held at lam = 0: never trained
+    th.testing.assert_close(th.softmax(bias, 0), th.tensor([0.8, 0.2]))

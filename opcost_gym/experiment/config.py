@@ -94,6 +94,10 @@ class TrainConfig:
     """Weight of ``OpCostPPO``'s latent-prediction loss (the predictor learns ``phi`` of the next
     observation, also while the gate is held); 0 trains the predictor through the return only, as
     the paper does. ``opcost-ppo`` with the replace rule only: ignored otherwise."""
+    gate_start_observe: float | None = None
+    """Probability with which the gate observes when it starts choosing, set through its head's bias
+    at the start of a run (meant for an untrained gate: a new one, or a fork of a held base);
+    ``None`` leaves the even start."""
     hold_gate: bool = True
     """Observe on every step, and leave the gate untrained, until a trade-off comes on (``lam > 0``
     or a constraint); a ``lam = 0`` run keeps it held. ``opcost-ppo`` only: ignored otherwise."""
@@ -135,6 +139,8 @@ class TrainConfig:
             raise ValueError(f"bonus_metric must be one of {BONUS_METRICS}, actual value: {self.bonus_metric!r}")
         if self.bonus_metric == "success" and self.bonus_after is not None and not 0 <= self.bonus_after <= 1:
             raise ValueError(f"bonus_after must be a success rate in [0, 1], actual value: {self.bonus_after!r}")
+        if self.gate_start_observe is not None and not 0 < self.gate_start_observe < 1:
+            raise ValueError(f"gate_start_observe must be a probability in (0, 1), actual value: {self.gate_start_observe!r}")
         if self.random_gate is not None and not 0 <= self.random_gate <= 1:
             raise ValueError(f"random_gate must be a probability in [0, 1], actual value: {self.random_gate!r}")
         if not isinstance(self.curriculum, list) or not all(isinstance(stage, dict) for stage in self.curriculum):

@@ -72,6 +72,8 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
             model = ALGO_CLASSES[config.algo](OpCostPolicy, env, **_algo_kwargs(config))
             if source is not None:
                 model.policy.load_state_dict(source.policy.state_dict())
+            if config.gate_start_observe is not None and config.algo == "opcost-ppo":
+                model.policy.set_gate_start(model.observing_pathway, config.gate_start_observe)
             model.set_logger(_logger(run, "progress.csv"))
         elif resuming:
             model.set_env(env, force_reset=not restore(run, env, model))

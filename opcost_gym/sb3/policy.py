@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 from typing import Any, NamedTuple
 
@@ -230,6 +231,17 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         else:
             prediction_loss = th.zeros((), device=observed.device)
         return latent, h.unsqueeze(0), prediction_loss
+
+    def set_gate_start(self, pathway: int, probability: float) -> None:
+        """Sets the gate head's output bias so that an untrained gate (its last layer's weights are
+        near 0) picks ``pathway`` with ``probability`` and the others evenly."""
+        if not 0 < probability < 1:
+            raise ValueError(f"probability must lie in (0, 1), actual value: {probability!r}")
+        head = self.gate_net[-1]
+        others = (1.0 - probability) / (head.out_features - 1)
+        with th.no_grad():
+            head.bias.fill_(math.log(others))
+            head.bias[pathway] = math.log(probability)
 
     def _distribution(self, latent: th.Tensor) -> MultiCategoricalDistribution:
         logits = th.cat([self.gate_net(latent), self.actor_net(latent)], dim=1)
