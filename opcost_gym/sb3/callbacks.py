@@ -207,10 +207,8 @@ class ConstrainedLam(BonusSchedule):
       prediction rate of the last ``window`` episodes settles at ``p``; where the agent predicts
       more than ``p`` at ``lam = 0`` already, ``lam`` stays at 0 (the budget holds: ``lam`` never
       turns into a reward for observing, which would pay for longer episodes);
-    * ``min_success=s``: ``lam += lam_lr * clip((success - s) / (1 - s), -1, 1)``, so ``lam`` grows
-      while the success rate of the last ``window`` episodes holds at ``s`` or above, and shrinks
-      when it falls below (the error is measured in units of the slack ``1 - s``, so a floor near 1
-      still moves ``lam`` at the pace of ``lam_lr``);
+    * ``min_success=s``: ``lam += lam_lr * (success - s)``, so ``lam`` grows while the success rate of
+      the last ``window`` episodes holds at ``s`` or above, and shrinks when it falls below;
     * ``min_return=r``, the same on the episode return, scaled by ``max(|r|, 1)``, for envs without
       a success flag.
 
@@ -284,8 +282,6 @@ class ConstrainedLam(BonusSchedule):
         measured = float(np.mean(self.measured))
         if self.constraint == "target_prediction":
             error = self.target - measured
-        elif self.constraint == "min_success":
-            error = float(np.clip((measured - self.target) / (1.0 - self.target), -1.0, 1.0))
         else:
             error = (measured - self.target) / max(abs(self.target), 1.0)
         self.integral = max(0.0, self.integral + self.lam_lr * error)
