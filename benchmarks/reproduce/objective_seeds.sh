@@ -17,8 +17,8 @@ declare -A FORMS=(
   [charge_target0.25]="--cost-form charge --target-prediction 0.25 --lam-kp 0.5"
   [charge_target0.5]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5"
   [charge_target0.75]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5"
-  [charge_target0.5_lr0.02]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --lam-lr 0.02"
-  [charge_target0.5_window30]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --bonus-window 30"
+  [charge_target0.5_start0.9]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --gate-start-observe 0.9"
+  [charge_minsuccess0.95_start0.9]="--cost-form charge --min-success 0.95 --lam-kp 0.5 --gate-start-observe 0.9"
   [charge_minsuccess0.95]="--cost-form charge --min-success 0.95 --lam-kp 0.5"
 )
 FORM_NAMES=("$@")

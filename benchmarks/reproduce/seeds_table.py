@@ -1,7 +1,8 @@
 """Tabulates the Dynamic-Obstacles runs on seeds (``benchmarks/results/dynamic_obstacles_seeds/``):
-the lam = 0 base runs of each recipe, and the forks of each seed's base with each objective. Prints
-markdown: a row per recipe or objective, with the mean and the worst seed; ``--figures`` also draws
-each tuned objective's learning curves (lam among them) over its seeds.
+the lam = 0 base runs of each recipe, and the forks of each seed's base with each objective; and the
+random time costs (``benchmarks/results/dynamic_obstacles_random_delay/``). Prints markdown: a row
+per recipe or objective, with the mean and the worst seed; ``--figures`` also draws each tuned
+objective's learning curves (lam among them) over its seeds.
 
     python benchmarks/reproduce/seeds_table.py [--figures]
 """
@@ -17,7 +18,9 @@ import numpy as np
 
 from opcost_gym.experiment import RunError, RunFolder, learning_curves
 
-SEEDS = Path(__file__).resolve().parents[1] / "results" / "dynamic_obstacles_seeds"
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+SEEDS = RESULTS / "dynamic_obstacles_seeds"
+RANDOM_DELAY = RESULTS / "dynamic_obstacles_random_delay"
 BASES = ("free_gate", "hold_gate", "base_held", "base_held_predloss")
 FORKS = ("forks_predloss", "forks_held")
 
@@ -51,11 +54,11 @@ def seed_rows(group: Path) -> list[dict]:
     return rows
 
 
-def base_table() -> list[str]:
+def base_table(groups: dict[str, Path]) -> list[str]:
     lines = ["| recipe | solved (rolling success 0.9 by 150k) | solved at, per seed | success: mean (worst) | "
              "prediction rate | train min per seed |", "|---|---|---|---|---|---|"]
-    for group in BASES:
-        rows = seed_rows(SEEDS / group)
+    for group, folder in groups.items():
+        rows = seed_rows(folder)
         if not rows:
             continue
         solved = sum(row["solved_at"] is not None for row in rows)
@@ -66,11 +69,11 @@ def base_table() -> list[str]:
     return lines
 
 
-def fork_table(forks: str) -> list[str]:
+def fork_table(groups: dict[str, Path]) -> list[str]:
     lines = ["| objective | seeds | success: mean (worst) | prediction rate: mean (range) | within 0.03 of the target | "
              "per seed (success @ prediction) | final λ, per seed | train min per seed |",
              "|---|---|---|---|---|---|---|---|"]
-    for group in sorted((SEEDS / forks).glob("*")):
+    for name, group in groups.items():
         rows = seed_rows(group)
         if not rows:
             continue
@@ -80,13 +83,14 @@ def fork_table(forks: str) -> list[str]:
         within = "" if target is None else f"{sum(abs(p - target) <= 0.03 for p in prediction)} of {len(rows)}"
         per_seed = ", ".join(f"{row['seed']}: {row['success']:.2f} @ {row['prediction']:.2f}" for row in rows)
         lams = ", ".join(f"{row['lam']:.3f}" for row in rows if row["lam"] is not None)
-        lines.append(f"| {group.name} | {len(rows)} | {np.mean(success):.2f} ({min(success):.2f}) | "
+        lines.append(f"| {name} | {len(rows)} | {np.mean(success):.2f} ({min(success):.2f}) | "
                      f"{np.mean(prediction):.2f} ({min(prediction):.2f} to {max(prediction):.2f}) | {within} | {per_seed} | "
                      f"{lams} | {np.mean([row['minutes'] for row in rows]):.1f} |")
     return lines
 
 
 def draw_figures(forks: str) -> None:
+    (SEEDS / forks / "figures").mkdir(exist_ok=True)
     for group in sorted((SEEDS / forks).glob("*")):
         if re.search(r"target|minsuccess", group.name):
             runs = sorted(path.parent for path in group.glob("*/model.zip"))
@@ -97,8 +101,12 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--figures", action="store_true", help="draw the tuned objectives' learning curves")
     args = parser.parse_args()
-    print("\n".join(base_table()))
+    print("\n".join(base_table({group: SEEDS / group for group in BASES})))
     for forks in FORKS:
-        print(f"\n{forks}:\n" + "\n".join(fork_table(forks)))
+        print(f"\n{forks}:\n" + "\n".join(fork_table({path.name: path for path in sorted((SEEDS / forks).glob("*"))})))
         if args.figures:
             draw_figures(forks)
+    settings = sorted(path for path in RANDOM_DELAY.glob("*") if path.is_dir())
+    print("\nrandom time costs, lam = 0 bases:\n" + "\n".join(base_table({s.name: s / "base" for s in settings})))
+    print("\nrandom time costs, target 0.5 forks:\n"
+          + "\n".join(fork_table({s.name: s / "target0.5" for s in settings})))
