@@ -344,8 +344,9 @@ def test_sweep_tabulates_two_lams(tmp_path):
         assert (out / name / "eval.json").is_file()
 
 
-def test_demo_trains_a_base_forks_two_trade_offs_evaluates_and_plots(tmp_path):
-    out = tmp_path / "demo"
+def test_demo_trains_a_base_forks_two_trade_offs_evaluates_and_plots(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = Path("demo")  # relative, as make demo's: each job works in a folder of its own
     args = ("demo", "--base-steps", 32, "--fork-steps", 32, "--episodes", 2, "--solved-at", 0, "--out", out)
     result = invoke(*args)
     assert result.exit_code == 0, result.output
@@ -353,7 +354,7 @@ def test_demo_trains_a_base_forks_two_trade_offs_evaluates_and_plots(tmp_path):
         assert (out / name / "eval.json").is_file()
     for name, constraint in DEMO_FORKS.items():
         config = TrainConfig(**json.loads((out / name / "config.json").read_text())["config"])
-        assert config.fork_from == str(out / "base") and config.cost_form == "charge"
+        assert config.fork_from == str((tmp_path / out / "base").resolve()) and config.cost_form == "charge"
         assert {key: getattr(config, key) for key in constraint} == constraint
     assert png_size(out / "figures" / "learning_curves.png") == (2000, 400)
     table = (out / "demo.md").read_text().splitlines()

@@ -149,6 +149,7 @@ def run_jobs(
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
     ray = _import_ray() if backend == "ray" else None
+    jobs = {run: _with_absolute_fork(config) for run, config in jobs.items()}
     pending = {}
     for run, config in jobs.items():
         folder = RunFolder(run)
@@ -170,6 +171,13 @@ def run_jobs(
     if failures:
         raise SweepError(failures, len(jobs))
     return list(jobs)
+
+
+def _with_absolute_fork(config: TrainConfig) -> TrainConfig:
+    """``config`` with its ``fork_from`` made absolute: each job works in a folder of its own."""
+    if config.fork_from is None:
+        return config
+    return dataclasses.replace(config, fork_from=str(Path(config.fork_from).resolve()))
 
 
 def _run_locally(jobs, workers: int, bar: tqdm) -> list[tuple[str, str | None]]:
