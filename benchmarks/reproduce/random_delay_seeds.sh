@@ -2,7 +2,9 @@
 # Random time costs on Dynamic-Obstacles, 3 seeds: observing takes k = 2 ticks (asynchronous), or
 # 1 to 3 ticks drawn uniformly on every step (mean 2, observe_ticks=[1, 3]); predicting takes 1.
 # Per setting: a lam = 0 base per seed (the gate held at observe), then a fork of each with a
-# prediction budget of 0.5 (charge form), 50k steps. Finished runs are not redone.
+# prediction budget of 0.5 (charge form), 50k steps; the asynchronous bases are not all solved by
+# 150k, so a base with an evaluation success of 0.5 is forked (--bonus-after 0.5). Finished runs
+# are not redone.
 #   bash benchmarks/reproduce/random_delay_seeds.sh
 set -uo pipefail
 cd "$(dirname "$0")/../.."
@@ -18,7 +20,7 @@ fork() {
   [ -f "$run/eval.json" ] && return 0
   rm -rf "$run"
   OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$OUT/$name/base/lam0_seed$seed" --seed "$seed" \
-    --steps 50000 --n-envs 16 ${SETTINGS[$name]} --cost-form charge --target-prediction 0.5 --lam-kp 0.5 \
+    --steps 50000 --n-envs 16 ${SETTINGS[$name]} --bonus-after 0.5 --cost-form charge --target-prediction 0.5 --lam-kp 0.5 \
     --out "$run" > /dev/null && .venv/bin/opcost eval "$run" --episodes 100
 }
 export -f fork
