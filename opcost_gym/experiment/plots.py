@@ -50,6 +50,12 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def _objective(config) -> str:
+    tuned = [f"{name.replace('_', ' ')} {getattr(config, name):g}" for name in CONSTRAINTS
+             if getattr(config, name) is not None]
+    return f"λ tuned to {tuned[0]}" if tuned else f"λ={config.lam:g}"
+
+
 def learning_curves(runs: list[Path], path: Path) -> Path:
     """Return, success rate, prediction rate and ``lam`` over training steps, one line per run; dotted
     lines mark where a curriculum run moved to its next stage. The ``lam`` panel shows when the bonus
@@ -61,22 +67,21 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
         ("opcost/lam", "λ"),
     ]
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4))
-    lams = sorted({RunFolder(run).read_config().lam for run in runs})
-    colours = dict(zip(lams, plt.cm.viridis(np.linspace(0, 0.9, len(lams)))))
+    objectives = {run: _objective(RunFolder(run).read_config()) for run in runs}
+    kinds = sorted(set(objectives.values()))  # one colour per objective, shared by its seeds
+    palette = dict(zip(kinds, plt.cm.viridis(np.linspace(0, 0.9, len(kinds)))))
     for run in runs:
         config = RunFolder(run).read_config()
         rows = _progress_rows(run)
-        tuned = [f"{name.replace('_', ' ')} {getattr(config, name):g}" for name in CONSTRAINTS
-                 if getattr(config, name) is not None]
-        objective = f"λ tuned to {tuned[0]}" if tuned else f"λ={config.lam:g}"
-        label = f"{run.name}: {objective}, seed {config.seed}, {config.algo}"
+        colour = palette[objectives[run]]
+        label = f"{run.name}: {objectives[run]}, seed {config.seed}, {config.algo}"
         for ax, (key, _) in zip(axes, panels):
             points = [(row["time/total_timesteps"], row[key]) for row in rows if key in row]
             if points:
                 x, y = zip(*points)
-                ax.plot(x, y, color=colours[config.lam], label=label)
+                ax.plot(x, y, color=colour, label=label)
             for step in RunFolder(run).stages_passed():
-                ax.axvline(step, color=colours[config.lam], linestyle=":", linewidth=1)
+                ax.axvline(step, color=colour, linestyle=":", linewidth=1)
     for ax, (_, title) in zip(axes, panels):
         ax.set_title(title)
         ax.set_xlabel("env steps")
