@@ -199,6 +199,6 @@ def test_stock_sb3_policies_train_on_every_registered_id(env_id, algo, policy):
     algo_class = getattr(stable_baselines3, algo, None) or getattr(sb3_contrib, algo)
     model = algo_class(policy, gym.make(env_id), n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
     before = [p.detach().clone() for p in model.policy.parameters()]
-    model.learn(128)
-    assert model.num_timesteps == 128
+    model.learn(256)  # four rollouts and updates
+    assert model.num_timesteps == 256
     assert any(not th.equal(a, b.detach()) for a, b in zip(before, model.policy.parameters()))
