@@ -89,6 +89,27 @@ def fork_table(groups: dict[str, Path]) -> list[str]:
     return lines
 
 
+def random_gate_table() -> list[str]:
+    """The learned gate against the random gate forked from the same base at the rate it reached."""
+    lines = ["| target | seeds | learned gate: success, mean (worst) | random gate: success, mean (worst) | "
+             "prediction, learned / random | learned minus random, per seed | learned better |",
+             "|---|---|---|---|---|---|---|"]
+    for random_group in sorted((SEEDS / "forks_predloss").glob("random_gate_target*")):
+        target = random_group.name.removeprefix("random_gate_target")
+        learned = {row["seed"]: row for row in seed_rows(SEEDS / "forks_predloss" / f"charge_target{target}")}
+        random = {row["seed"]: row for row in seed_rows(random_group)}
+        seeds = sorted(set(learned) & set(random))
+        if not seeds:
+            continue
+        ours, theirs = ([rows[seed]["success"] for seed in seeds] for rows in (learned, random))
+        gaps = ", ".join(f"{seed}: {a - b:+.2f}" for seed, a, b in zip(seeds, ours, theirs))
+        rates = (f"{np.mean([learned[seed]['prediction'] for seed in seeds]):.2f} / "
+                 f"{np.mean([random[seed]['prediction'] for seed in seeds]):.2f}")
+        lines.append(f"| {target} | {len(seeds)} | {np.mean(ours):.2f} ({min(ours):.2f}) | {np.mean(theirs):.2f} "
+                     f"({min(theirs):.2f}) | {rates} | {gaps} | {sum(a > b for a, b in zip(ours, theirs))} of {len(seeds)} |")
+    return lines
+
+
 def draw_figures(forks: str) -> None:
     (SEEDS / forks / "figures").mkdir(exist_ok=True)
     for group in sorted((SEEDS / forks).glob("*")):
@@ -103,9 +124,11 @@ if __name__ == "__main__":
     args = parser.parse_args()
     print("\n".join(base_table({group: SEEDS / group for group in BASES})))
     for forks in FORKS:
-        print(f"\n{forks}:\n" + "\n".join(fork_table({path.name: path for path in sorted((SEEDS / forks).glob("*"))})))
+        groups = {path.name: path for path in sorted((SEEDS / forks).glob("*")) if not path.name.startswith("random_gate")}
+        print(f"\n{forks}:\n" + "\n".join(fork_table(groups)))
         if args.figures:
             draw_figures(forks)
+    print("\nthe learned gate against a random gate at its rate:\n" + "\n".join(random_gate_table()))
     settings = sorted(path for path in RANDOM_DELAY.glob("*") if path.is_dir())
     print("\nrandom time costs, lam = 0 bases:\n" + "\n".join(base_table({s.name: s / "base" for s in settings})))
     print("\nrandom time costs, target 0.5 forks:\n"
