@@ -54,3 +54,13 @@ def test_target_prediction_settles_lam_at_the_budget():
           f"{rolling:.2f}, success {success:.2f}")
     assert rolling >= 0.95 - 0.03
     assert success >= 0.9
+
+
+@pytest.mark.slow
+def test_the_default_recipe_solves_dynamic_obstacles_on_a_seed_the_free_gate_fails(tmp_path):
+    from opcost_gym.experiment import RunFolder, TrainConfig, train
+
+    # seed 1: the free gate's coin flips never let it learn the task in 150k steps (RESULTS.md, "On seeds")
+    config = TrainConfig("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", steps=150_000, seed=1, n_envs=16, bonus_after=0.9)
+    train(config, tmp_path / "run", progress_bar=False)
+    assert RunFolder(tmp_path / "run").read_summary()["bonus_switched_at"] is not None  # rolling success 0.9
