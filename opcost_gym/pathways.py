@@ -14,7 +14,8 @@ from typing import Sequence, Union
 
 import numpy as np
 
-__all__ = ["Pathway", "UniformTicks", "CategoricalTicks", "default_pathways", "COST_FORMS", "ops_rewards"]
+__all__ = ["Pathway", "UniformTicks", "CategoricalTicks", "default_pathways", "first_observing", "COST_FORMS",
+           "ops_rewards"]
 
 COST_FORMS = ("bonus", "charge", "penalty")
 
@@ -147,6 +148,12 @@ def default_pathways(k: int = 2, asynchronous: bool = False) -> tuple[Pathway, P
         Pathway("observe", time_cost=k if asynchronous else 1, energy_cost=float(k), observes=True),
         Pathway("predict", time_cost=1, energy_cost=1.0, observes=False),
     )
+
+
+def first_observing(pathways: Sequence[Pathway]) -> int:
+    """The index of the first observing pathway: the one a reset reports, a held gate holds and a
+    random gate observes with."""
+    return next(i for i, pathway in enumerate(pathways) if pathway.observes)
 
 
 def ops_rewards(pathways: Sequence[Pathway], cost_form: str) -> tuple[float, ...]:

@@ -18,7 +18,7 @@ from gymnasium import spaces
 from gymnasium.error import CustomSpaceError
 from gymnasium.wrappers.utils import create_zero_array
 
-from opcost_gym.pathways import Pathway, default_pathways, ops_rewards
+from opcost_gym.pathways import Pathway, default_pathways, first_observing, ops_rewards
 
 __all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "RESERVED_KEYS", "TICKS_KEY"]
 
@@ -175,7 +175,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ) from error
         self._zero_prev_action = create_zero_array(prev_action_space)
         self._observed_flags = (np.zeros(1, np.int8), np.ones(1, np.int8))
-        self._reset_op = next(i for i, p in enumerate(self.pathways) if p.observes)
+        self._reset_op = first_observing(self.pathways)
         self._last_obs = self._zero_obs
         self._episode = _EpisodeTally(self.pathways)
 
@@ -365,7 +365,7 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         if all(p.observes for p in pathways):
             raise ValueError("RandomGate needs a pathway with observes=False to predict with")
         self.predict_probability = float(predict_probability)
-        self._observe_op = next(i for i, p in enumerate(pathways) if p.observes)
+        self._observe_op = first_observing(pathways)
         self._predict_op = next(i for i, p in enumerate(pathways) if not p.observes)
 
     def action(self, action):

@@ -13,8 +13,8 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-from gymnasium import spaces
 import numpy as np
+from gymnasium import spaces
 from minigrid.core.actions import Actions
 from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX, STATE_TO_IDX
 from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
@@ -23,6 +23,8 @@ from opcost_gym.pathways import Pathway, UniformTicks
 from opcost_gym.wrappers import OpCostWrapper
 
 __all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room", "goal_distance"]
+
+GRID_ID_BOUNDS = np.array([max(OBJECT_TO_IDX.values()), max(COLOR_TO_IDX.values()), max(STATE_TO_IDX.values())])
 
 
 class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -60,7 +62,6 @@ class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             info = {**info, "is_success": bool(terminated and reward > 0)}
         return obs, reward, terminated, truncated, info
 
-
     def _wait(self):
         """MiniGrid's ``done`` does nothing but tick; an env with fewer actions would remap it, so its
         action space is widened for this one step."""
@@ -71,9 +72,6 @@ class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             return super().step(self.wait_action)
         finally:
             minigrid_env.action_space = narrowed
-
-
-GRID_ID_BOUNDS = np.array([max(OBJECT_TO_IDX.values()), max(COLOR_TO_IDX.values()), max(STATE_TO_IDX.values())])
 
 
 def goal_distance(env: gym.Env) -> int:

@@ -216,9 +216,9 @@ class ConstrainedLam(BonusSchedule):
     of episodes has ended since the switch) and never goes below 0. ``lam_kp`` adds a proportional
     term (a PI controller, as in PID Lagrangian methods): ``lam = max(0, integral + lam_kp * error)``,
     where ``integral`` is the dual ascent above, which damps the overshoot of a gate that responds
-    late. It suits a cost form where a
-    larger ``lam`` makes observing dearer (``charge`` or ``penalty``). Logged: ``opcost/constraint``
-    (the measured rate, success or return) and ``opcost/constraint_target``.
+    late. It suits a cost form where a larger ``lam`` makes observing dearer (``charge`` or
+    ``penalty``). Logged: ``opcost/constraint`` (the measured rate, success or return) and
+    ``opcost/constraint_target``.
     """
 
     def __init__(

@@ -22,6 +22,7 @@ from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.utils import obs_as_tensor
 
+from opcost_gym.pathways import first_observing
 from opcost_gym.sb3.policy import OpCostPolicy, StreamOutputs
 
 __all__ = ["OpCostPPO", "TwoStreamRolloutBuffer", "gae", "clipped_surrogate", "two_stream_loss"]
@@ -205,8 +206,9 @@ class OpCostPPO(RecurrentPPO):
     ``gate_ent_coef`` the gate's (at 0.05 by default: with less, the gate settles on observing
     before a bonus can move it). With ``hold_gate`` the gate starts held: every action observes
     (the first observing pathway), in training and in ``predict``, and the gate is not trained,
-    until ``gate_held`` is set False, as ``BonusSchedule`` does once a trade-off is on. ``prediction_coef`` weighs the optional latent-prediction loss
-    (replace rule only; off by default, as the paper trains the predictor through return only).
+    until ``gate_held`` is set False, as ``BonusSchedule`` does once a trade-off is on.
+    ``prediction_coef`` weighs the optional latent-prediction loss (replace rule only; off by
+    default, as the paper trains the predictor through return only).
     Other arguments are ``RecurrentPPO``'s; pass ``OpCostMetrics()`` to ``learn`` to log the
     ``opcost/`` metrics, as for any SB3 algorithm.
 
@@ -249,8 +251,7 @@ class OpCostPPO(RecurrentPPO):
         )
 
     def _observing_pathway(self) -> int:
-        pathways = self.env.env_method("get_wrapper_attr", "pathways", indices=[0])[0]
-        return next(i for i, pathway in enumerate(pathways) if pathway.observes)
+        return first_observing(self.env.env_method("get_wrapper_attr", "pathways", indices=[0])[0])
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):
         actions, state = super().predict(observation, state, episode_start, deterministic)
