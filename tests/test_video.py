@@ -66,8 +66,10 @@ def test_eval_video_falls_back_to_a_gif_without_ffmpeg(run, tmp_path, monkeypatc
     assert border_decisions(frames[..., :3]) == [bool(row["observed"]) for row in read_traces(copy)]
 
 
-def test_eval_video_as_a_gif_on_request(run, tmp_path):
+def test_eval_video_as_a_gif_on_request_replaces_an_earlier_mp4(run, tmp_path):
     copy = copy_of(run, tmp_path)
+    assert invoke("eval", copy, "--episodes", 1, "--video", 1).exit_code == 0
+    assert (copy / "episodes.mp4").is_file()
     result = invoke("eval", copy, "--episodes", 1, "--video", 1, "--video-format", "gif")
     assert result.exit_code == 0 and f"video: {copy / 'episodes.gif'}" in result.output
     assert not (copy / "episodes.mp4").exists()

@@ -60,17 +60,19 @@ VIDEO_FORMATS = ("mp4", "gif")
 
 def write_video(frames: list[np.ndarray], stem: Path, fps: int = 8, video_format: str = "mp4") -> Path:
     """Writes ``frames`` to ``stem.mp4``, or to ``stem.gif`` where asked or where no MP4 encoder is
-    installed."""
+    installed, and removes a video of the other format left at ``stem`` by an earlier call."""
     if video_format not in VIDEO_FORMATS:
         raise ValueError(f"video_format must be one of {VIDEO_FORMATS}, actual value: {video_format!r}")
     try:
         import imageio_ffmpeg  # noqa: F401
     except ImportError:
         video_format = "gif"
+    path = stem.with_suffix(f".{video_format}")
     if video_format == "gif":
-        path = stem.with_suffix(".gif")
         iio.imwrite(path, np.stack(frames), duration=1000 / fps, loop=0)
-        return path
-    path = stem.with_suffix(".mp4")
-    iio.imwrite(path, np.stack(frames), plugin="FFMPEG", fps=fps, codec="libx264")
+    else:
+        iio.imwrite(path, np.stack(frames), plugin="FFMPEG", fps=fps, codec="libx264")
+    for other in VIDEO_FORMATS:
+        if other != video_format:
+            stem.with_suffix(f".{other}").unlink(missing_ok=True)
     return path
