@@ -127,10 +127,14 @@ def train(
     env_id: Optional[str] = typer.Argument(None, help="registered env id (not needed with --resume)"),
     out: Optional[Path] = typer.Option(None, help="run folder (default: runs/ENV__ALGO__lamL__seedS__TIME)"),
     resume: Optional[Path] = typer.Option(None, help="continue this killed run from its last checkpoint"),
+    threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)"),
     **options,
 ):
     """Train an agent into a run folder, with a progress bar and checkpoints."""
     from opcost_gym.experiment import train as train_run
+    from opcost_gym.experiment import use_threads
+
+    use_threads(threads)
 
     if resume is not None:
         _guard(lambda: train_run(None, resume, resume=True))
@@ -153,9 +157,12 @@ def eval_command(
     deterministic: bool = typer.Option(False, "--deterministic", help="take each head's likeliest action instead of sampling"),
     video: int = typer.Option(0, min=0, help="write the first N episodes to RUN/episodes.mp4 (.gif without ffmpeg)"),
     video_format: VideoFormat = typer.Option(VideoFormat.mp4, help="mp4, or gif (for a README)"),
+    threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)"),
 ):
     """Evaluate a run into eval.json (95% intervals) and per-step traces."""
-    from opcost_gym.experiment import RunFolder, evaluate
+    from opcost_gym.experiment import RunFolder, evaluate, use_threads
+
+    use_threads(threads)
 
     if video > episodes:
         _fail(f"--video must be at most --episodes ({episodes}), actual value: {video}")

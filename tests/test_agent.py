@@ -115,6 +115,36 @@ def test_sequences_unroll_in_order():
     th.testing.assert_close(last[0, 0], h2[0])
 
 
+def test_unroll_matches_a_step_by_step_recursion_in_values_and_gradients():
+    policy = make_policy()
+    generator = th.Generator().manual_seed(1)
+    n_seq, steps = 3, 7
+    observed = (th.rand(n_seq * steps, generator=generator) < 0.5).float().tolist()
+    obs = batch(observed, th.randint(0, 3, (n_seq * steps,), generator=generator).tolist(), tick=(1.0, 2.0, 5.0))
+    starts = (th.rand(n_seq * steps, generator=generator) < 0.2).float()
+    hidden = th.randn(1, n_seq, 8, generator=generator)
+    latent, last, _ = policy.unroll(obs, hidden, starts)
+    fast_grads = th.autograd.grad(latent.square().sum(), list(policy.parameters()), allow_unused=True)
+
+    rows = []
+    for seq in range(n_seq):
+        h = hidden[0, seq : seq + 1]
+        for row in range(seq * steps, (seq + 1) * steps):
+            h = th.zeros_like(h) if starts[row] else h
+            predicted = policy.predictor(predictor_input(int(obs["prev_action"][row]), int(obs["op"][row])), h)
+            h = policy.encoder({"obs": obs["obs"][row : row + 1]}) if observed[row] else predicted
+            rows.append(h)
+    expected = th.cat(rows)
+    plain_grads = th.autograd.grad(expected.square().sum(), list(policy.parameters()), allow_unused=True)
+    th.testing.assert_close(latent, expected)
+    th.testing.assert_close(last[0], expected[steps - 1 :: steps])
+    for fast, plain in zip(fast_grads, plain_grads):
+        if plain is None:
+            assert fast is None or not fast.any()
+        else:
+            th.testing.assert_close(fast, plain)
+
+
 def test_fused_rule_passes_observations_through_the_cell():
     policy = make_policy(update_rule="fused")
     obs = batch([1], [2])

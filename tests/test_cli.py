@@ -241,6 +241,8 @@ def test_curriculum_stages_override_the_env_kwargs():
         (("train", ENV, "--bonus-after", 2), "bonus_after must be a success rate in [0, 1]"),
         (("train", ENV, "--env-kwargs", "[1]"), "--env-kwargs must be a JSON object, actual value: '[1]'"),
         (("train", ENV, "--env-kwargs", "{size: 5}"), "--env-kwargs must be a JSON object, actual value: '{size: 5}'"),
+        (("train", ENV, "--n-steps", 64, "--batch-size", 100), "batch_size must be a multiple of n_steps (64) or divide it"),
+        (("train", ENV, "--threads", 0), "greater than or equal to 1"),
         (("train",), "ENV_ID is needed"),
         (("eval", "no/such/run"), "no/such/run is not a run folder"),
         (("plot", "no/such/run"), "no/such/run is not a run folder"),
@@ -533,3 +535,21 @@ def test_a_held_gate_starts_from_the_given_observe_probability(tmp_path):
     assert invoke("train", ENV, "--steps", 32, *TINY, "--gate-start-observe", 0.8, "--out", run).exit_code == 0
     bias = OpCostPPO.load(run / "model.zip").policy.gate_net[-1].bias  # held at lam = 0: never trained
     th.testing.assert_close(th.softmax(bias, 0), th.tensor([0.8, 0.2]))
+
+
+def test_use_threads_takes_half_the_free_cores_or_the_count_given(monkeypatch):
+    import os
+
+    from opcost_gym.experiment import use_threads
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(8)))
+    previous = th.get_num_threads()
+    try:
+        for load, expected in ((0.2, 4), (2.4, 3), (7.6, 1)):
+            monkeypatch.setattr(os, "getloadavg", lambda load=load: (load, 0.0, 0.0))
+            assert use_threads() == expected and th.get_num_threads() == expected
+        assert use_threads(2) == 2 and th.get_num_threads() == 2
+        with pytest.raises(ValueError, match="threads must be >= 1, actual value: 0"):
+            use_threads(0)
+    finally:
+        th.set_num_threads(previous)

@@ -324,3 +324,36 @@ def test_a_held_gate_observes_and_is_not_trained_until_released():
     model.learn(16, callback=BonusSchedule(lam=0.5, after_success=None), reset_num_timesteps=False)
     assert not model.gate_held and (model.rollout_buffer.actions[..., 0] == 1).any()
     assert not all(th.equal(model.policy.state_dict()[key], after[key]) for key in after if key.startswith("gate_net"))
+
+
+@pytest.mark.parametrize("n_steps, batch_size, length", [(8, 16, 8), (8, 8, 8), (8, 4, 4)])
+def test_minibatches_are_whole_shuffled_sequences_each_from_its_stored_hidden_state(n_steps, batch_size, length):
+    model = tick_model([OpCostWrapper(TickEnv(terminate_at=3)), OpCostWrapper(TickEnv(terminate_at=5))],
+                       n_steps=n_steps, batch_size=batch_size)
+    model.n_epochs = 0
+    model.learn(2 * n_steps)  # the second rollout starts from hidden states the first left
+    buffer = model.rollout_buffer
+    np.random.seed(0)
+    minibatches = list(buffer.get(batch_size))
+    assert all(len(data.actions) == batch_size for data in minibatches)
+    seen = []
+    for data in minibatches:
+        hidden = data.lstm_states.pi[0][0]
+        for row, first_hidden in zip(range(0, batch_size, length), hidden):
+            # each sequence is one env's steps start..start+length in time order
+            matches = [(env, start) for env in range(2) for start in range(0, n_steps, length)
+                       if np.array_equal(buffer.observations["obs"][start : start + length, env, 0],
+                                         data.observations["obs"][row : row + length, 0].numpy())
+                       and np.array_equal(buffer.actions[start : start + length, env],
+                                          data.actions[row : row + length].numpy())]
+            assert len(matches) == 1
+            env, start = matches[0]
+            np.testing.assert_array_equal(first_hidden.numpy(), buffer.hidden_states_pi[start, 0, env])
+            np.testing.assert_array_equal(data.episode_starts[row : row + length].numpy(),
+                                          buffer.episode_starts[start : start + length, env])
+            np.testing.assert_array_equal(data.ext_returns[row : row + length].numpy(),
+                                          buffer.ext_returns[start : start + length, env])
+            seen.append((env, start))
+        assert (data.mask == 1).all()
+    assert sorted(seen) == [(env, start) for env in range(2) for start in range(0, n_steps, length)]
+    assert seen != sorted(seen)  # shuffled

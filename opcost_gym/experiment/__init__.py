@@ -2,7 +2,7 @@
 
 * ``config``: ``TrainConfig``, every setting of a run, and ``make_env``.
 * ``run_folder``: ``RunFolder``, the one module that knows a run folder's files, and ``RunError``.
-* ``training``: ``train`` a run (with a curriculum, checkpoints and exact resume), ``load_model``.
+* ``training``: ``train`` a run (with a curriculum, checkpoints and exact resume), ``load_model``, ``use_threads``.
 * ``checkpoint``: the checkpoint callback and ``restore``.
 * ``evaluation``: ``evaluate`` a run into ``eval.json`` and traces; ``traces``: what a trace records.
 * ``plots``: the paper's figures from run folders.
@@ -14,9 +14,10 @@ from opcost_gym.experiment.evaluation import episode_steps, evaluate, prediction
 from opcost_gym.experiment.plots import learning_curves, plot_runs
 from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.experiment.sweep import run_jobs, run_name, sweep
-from opcost_gym.experiment.training import load_model, train
+from opcost_gym.experiment.training import load_model, train, use_threads
 
 __all__ = [
     "TrainConfig", "make_env", "RunFolder", "RunError", "train", "load_model", "evaluate", "episode_steps",
     "read_traces", "prediction_rate_by", "plot_runs", "learning_curves", "sweep", "run_jobs", "run_name",
+    "use_threads",
 ]

@@ -23,6 +23,7 @@ import gymnasium as gym
 import opcost_gym
 from opcost_gym.pathways import COST_FORMS
 from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS
+from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer
 from opcost_gym.wrappers import RandomGate
 
 __all__ = ["TrainConfig", "make_env", "field_help", "package_versions", "ALGOS"]
@@ -131,6 +132,8 @@ class TrainConfig:
                      "bonus_window"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"{name} must be an integer >= 1, actual value: {getattr(self, name)!r}")
+        if self.algo == "opcost-ppo":
+            TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size)
         for name in ("lam", "learning_rate", "gamma", "ent_coef", "gate_ent_coef", "prediction_coef"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:

@@ -20,13 +20,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from opcost_gym.experiment.config import TrainConfig
 from opcost_gym.experiment.evaluation import evaluate
 from opcost_gym.experiment.run_folder import RunError, RunFolder
-from opcost_gym.experiment.training import train
+from opcost_gym.experiment.training import train, use_threads
 
 __all__ = ["sweep", "run_jobs", "aggregate", "BACKENDS", "run_name", "SweepError"]
 
@@ -51,7 +50,7 @@ class SweepError(RunError):
 def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> tuple[str, str | None]:
     """Trains (or resumes) and evaluates one run; returns its folder and the traceback if it failed."""
     try:
-        torch.set_num_threads(1)
+        use_threads(1)  # the jobs share the cores
         # ViZDoom writes _vizdoom/ into the working directory, and two processes creating it at once
         # crash one of them: each job works in a folder of its own.
         os.chdir(tempfile.mkdtemp(prefix="opcost-job-"))

@@ -3,6 +3,7 @@
 * ``train``: trains a new run into an empty folder (from scratch, or forked from a solved run), or
   resumes one from its last checkpoint.
 * ``load_model``: the trained (or latest checkpointed) model of a run.
+* ``use_threads``: torch's thread count for a training or an evaluation beside other work.
 
 A curriculum (``TrainConfig.curriculum``) trains on easier envs first: each stage's ``env_kwargs``
 until the agent solves it, then the next, ending on the run's own env, where the bonus schedule runs.
@@ -11,9 +12,11 @@ Its ``run.json`` adds ``stages_passed_at`` (the step each stage ended) and ``fin
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
+import torch as th
 from sb3_contrib import RecurrentPPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
@@ -25,9 +28,23 @@ from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.callbacks import CONSTRAINTS
 
-__all__ = ["train", "load_model", "ALGO_CLASSES"]
+__all__ = ["train", "load_model", "use_threads", "ALGO_CLASSES"]
 
 ALGO_CLASSES = {"opcost-ppo": OpCostPPO, "recurrent-ppo": RecurrentPPO}
+
+
+def use_threads(threads: int | None = None) -> int:
+    """Sets torch's intra-op threads to ``threads`` or, by default, half the cores left free by other
+    work (the cores this process may run on less the 1-minute load average), at least 1, and returns
+    the number set. Half, so that two runs started side by side do not oversubscribe the cores: with
+    torch's default of one thread per core, two trainings on 2 cores ran about 20x slower."""
+    if threads is None:
+        free = len(os.sched_getaffinity(0)) - round(os.getloadavg()[0])
+        threads = max(1, free // 2)
+    elif threads < 1:
+        raise ValueError(f"threads must be >= 1, actual value: {threads!r}")
+    th.set_num_threads(threads)
+    return threads
 
 
 def load_model(run: Path | RunFolder, device: str = "cpu"):

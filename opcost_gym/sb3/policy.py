@@ -208,17 +208,16 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         def by_step(x: th.Tensor) -> th.Tensor:  # (n_seq * steps, d) -> (steps, n_seq, d)
             return x.reshape(n_seq, steps, -1).transpose(0, 1)
 
-        cell_input, z_steps, observed_steps = by_step(cell_input), by_step(z), by_step(observed)
+        cell_input, observed_steps = by_step(cell_input), by_step(observed)
         keep = 1.0 - by_step(episode_starts.float().reshape(-1, 1))
+        replace = self.update_rule == "replace"
+        # the replace rule as h = observed * z + (1 - observed) * predicted, one op a step
+        encoded, not_observed = by_step(observed * z), 1.0 - observed_steps
         h = hidden[0]
         outputs, predictions = [], []
         for t in range(steps):
-            h = h * keep[t]
-            predicted = self.predictor(cell_input[t], h)
-            if self.update_rule == "replace":
-                h = observed_steps[t] * z_steps[t] + (1.0 - observed_steps[t]) * predicted
-            else:
-                h = predicted
+            predicted = self.predictor(cell_input[t], h * keep[t])
+            h = th.addcmul(encoded[t], not_observed[t], predicted) if replace else predicted
             outputs.append(h)
             predictions.append(predicted)
         latent = th.stack(outputs).transpose(0, 1).reshape(rows, self.hidden_size)

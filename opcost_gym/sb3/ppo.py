@@ -71,7 +71,14 @@ class TwoStreamSamples(NamedTuple):
 
 class TwoStreamRolloutBuffer(RecurrentDictRolloutBuffer):
     """The base arrays (``rewards``, ``values``, ``returns``, ``advantages``) hold the gate stream; the
-    ``ext_*`` arrays the actor stream; ``discounts`` each step's ``gamma ** ticks``, for both."""
+    ``ext_*`` arrays the actor stream; ``discounts`` each step's ``gamma ** ticks``, for both.
+
+    Minibatches are whole sequences: each env's rollout is cut into chunks of ``sequence_length``
+    steps, the chunks are shuffled, and a minibatch holds ``batch_size // sequence_length`` of them,
+    sequence-major, each starting from the hidden state stored at its first step. Episode starts
+    inside a chunk reset the state in ``OpCostPolicy.unroll``, so nothing is padded and every row
+    counts (``mask`` is all ones). ``sequence_length`` is ``n_steps``, or ``batch_size`` where that is
+    smaller."""
 
     STREAM_ARRAYS = ("ext_rewards", "ext_values", "ext_returns", "ext_advantages", "gate_log_probs", "actor_log_probs",
                      "discounts")
@@ -80,6 +87,7 @@ class TwoStreamRolloutBuffer(RecurrentDictRolloutBuffer):
         super().reset()
         for name in self.STREAM_ARRAYS:
             setattr(self, name, np.zeros((self.buffer_size, self.n_envs), dtype=np.float32))
+        self._chunks: dict | None = None
 
     def add(self, *args, ext_reward, ext_value, gate_log_prob, actor_log_prob, discount, **kwargs) -> None:
         self.discounts[self.pos] = discount
@@ -101,20 +109,64 @@ class TwoStreamRolloutBuffer(RecurrentDictRolloutBuffer):
             setattr(self, f"{prefix}advantages", advantages)
             setattr(self, f"{prefix}returns", advantages + values)
 
-    def get(self, batch_size: int | None = None):
-        if not self.generator_ready:
-            for name in self.STREAM_ARRAYS:
-                setattr(self, name, self.swap_and_flatten(getattr(self, name)))
-        yield from super().get(batch_size)
+    @staticmethod
+    def sequence_length(n_steps: int, batch_size: int) -> int:
+        """The chunk length for ``n_steps`` and ``batch_size``; ``ValueError`` unless chunks fill both."""
+        length = min(n_steps, batch_size)
+        if n_steps % length or batch_size % length:
+            raise ValueError(f"batch_size must be a multiple of n_steps ({n_steps}) or divide it, "
+                             f"actual value: {batch_size}")
+        return length
 
-    def _get_samples(self, batch_inds, env_change, env=None) -> TwoStreamSamples:
-        samples = super()._get_samples(batch_inds, env_change, env)
+    def _chunked(self, length: int) -> dict:
+        """Every array as a tensor of chunks ``(n_chunks, length, ...)``, env by env, in time order."""
+
+        def chunks(array: np.ndarray) -> th.Tensor:  # (n_steps, n_envs, ...) -> (n_envs * n_steps / length, length, ...)
+            per_env = np.swapaxes(array, 0, 1)
+            return self.to_torch(per_env.reshape(-1, length, *array.shape[2:]))
+
+        arrays = {name: getattr(self, name) for name in (
+            "actions", "values", "log_probs", "advantages", "returns", "episode_starts", *self.STREAM_ARRAYS)}
+        chunked = {name: chunks(array) for name, array in arrays.items()}
+        chunked["observations"] = {key: chunks(obs) for key, obs in self.observations.items()}
+        # the hidden state before each chunk's first step: (n_steps, 1, n_envs, H) -> (n_chunks, H)
+        chunked["hidden"] = chunks(self.hidden_states_pi[:, 0])[:, 0]
+        return chunked
+
+    def get(self, batch_size: int | None = None):
+        batch_size = batch_size or self.buffer_size * self.n_envs
+        length = self.sequence_length(self.buffer_size, batch_size)
+        if self._chunks is None or self._chunks["length"] != length:
+            self._chunks = {**self._chunked(length), "length": length}
+        order = th.as_tensor(np.random.permutation(len(self._chunks["hidden"])))
+        per_batch = batch_size // length
+        for start in range(0, len(order), per_batch):
+            yield self._get_samples(order[start : start + per_batch])
+
+    def _get_samples(self, chunk_indices: th.Tensor, env=None) -> TwoStreamSamples:
+        chunks = self._chunks
+
+        def rows(tensor: th.Tensor) -> th.Tensor:  # the chosen chunks, sequence-major: (n_seq * length, ...)
+            picked = tensor[chunk_indices]
+            return picked.reshape(-1, *picked.shape[2:])
+
+        hidden = chunks["hidden"][chunk_indices].unsqueeze(0)
+        states = (hidden, th.zeros_like(hidden))
+        returns = rows(chunks["returns"])
         return TwoStreamSamples(
-            *samples,
-            ext_advantages=self.pad_and_flatten(self.ext_advantages[batch_inds]),
-            ext_returns=self.pad_and_flatten(self.ext_returns[batch_inds]),
-            old_gate_log_prob=self.pad_and_flatten(self.gate_log_probs[batch_inds]),
-            old_actor_log_prob=self.pad_and_flatten(self.actor_log_probs[batch_inds]),
+            observations={key: rows(obs) for key, obs in chunks["observations"].items()},
+            actions=rows(chunks["actions"]),
+            old_values=rows(chunks["values"]),
+            old_log_prob=rows(chunks["log_probs"]),
+            advantages=rows(chunks["advantages"]),
+            returns=returns,
+            lstm_states=RNNStates(states, states),
+            episode_starts=rows(chunks["episode_starts"]),
+            mask=th.ones_like(returns),
+            ext_advantages=rows(chunks["ext_advantages"]),
+            ext_returns=rows(chunks["ext_returns"]),
+            old_gate_log_prob=rows(chunks["gate_log_probs"]),
+            old_actor_log_prob=rows(chunks["actor_log_probs"]),
         )
 
 
@@ -237,6 +289,7 @@ class OpCostPPO(RecurrentPPO):
             raise TypeError(f"policy must be OpCostPolicy (or a subclass), actual value: {type(self.policy).__name__}")
         if self.prediction_coef and self.policy.update_rule != "replace":
             raise ValueError("prediction_coef needs update_rule='replace': the fused cell sees the encoding it predicts")
+        TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size)
         if self.env is not None:  # a loaded model keeps its saved one
             self.observing_pathway = self._observing_pathway()
         self.rollout_buffer = TwoStreamRolloutBuffer(
