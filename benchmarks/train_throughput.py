@@ -1,13 +1,14 @@
 """Training throughput: OpCostPPO + OpCostPolicy against stock RecurrentPPO with its LSTM policy.
 
-Both train on the same env with the same ``n_envs``, ``n_steps``, batch, epochs and hidden size, in
-alternating rounds in one process. The baseline's LSTM reads the same perception encoder
+Both train on the same env (Dynamic-Obstacles, then ViZDoom pixels) with the same ``n_envs``,
+``n_steps``, batch, epochs and hidden size, in alternating rounds in one process. The baseline's LSTM reads the same perception encoder
 (``PerceptionEncoder``) as a features extractor, so the difference is the recurrence and the
 encoder calls skipped on predicted steps. The OpCost agent's gate starts at an even choice, so
 about half its steps predict; ``--bias-predict`` sets the gate's initial bias toward predicting,
 to see how throughput grows with the prediction rate.
 
     python benchmarks/train_throughput.py --rounds 3 --steps 4096
+    python benchmarks/train_throughput.py --n-envs 16 --n-steps 64 --batch-size 512   # the recipe's settings
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
 from opcost_gym.sb3.torch_layers import PerceptionEncoder
 from opcost_gym.wrappers import RESERVED_KEYS
 
-ENV_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
+ENV_IDS = ("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", "OpCost-Vizdoom-DefendCenter-v1")
 
 
 class EncoderFeatures(BaseFeaturesExtractor):
@@ -45,8 +46,8 @@ class EncoderFeatures(BaseFeaturesExtractor):
         return th.cat([self.encoder(obs, preprocessed=True), *extra], dim=1)
 
 
-def build(kind: str, args) -> RecurrentPPO:
-    env = make_vec_env(ENV_ID, n_envs=args.n_envs, seed=0)
+def build(kind: str, env_id: str, args) -> RecurrentPPO:
+    env = make_vec_env(env_id, n_envs=args.n_envs, seed=0)
     common = dict(n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.epochs, seed=0, device="cpu")
     if kind == "opcost":
         model = OpCostPPO(OpCostPolicy, env, policy_kwargs=dict(hidden_size=args.hidden), **common)
@@ -70,8 +71,36 @@ def timed_learn(model: RecurrentPPO, steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
+def compare(env_id: str, args) -> None:
+    """Prints both models' steps/s on ``env_id`` and their ratio."""
+    print(
+        f"env={env_id} rounds={args.rounds} steps/round={args.steps} n_envs={args.n_envs} n_steps={args.n_steps} "
+        f"batch={args.batch_size} epochs={args.epochs} hidden={args.hidden} seed=0 torch_threads={th.get_num_threads()}"
+    )
+    start = time.perf_counter()
+    th.manual_seed(0)
+    models = {"opcost": build("opcost", env_id, args), "baseline": build("baseline", env_id, args)}
+    rates: dict[str, list[float]] = {name: [] for name in models}
+    for _ in range(args.rounds):
+        for name, model in models.items():
+            if name == "opcost":
+                model.policy.reset_counters()
+            rates[name].append(timed_learn(model, args.steps))
+    opcost, baseline = np.median(rates["opcost"]), np.median(rates["baseline"])
+    policy = models["opcost"].policy
+    calls_per_step = policy.encoder_calls / max(policy.rows_seen, 1)
+    for model in models.values():
+        model.env.close()
+    print(f"OpCostPPO + OpCostPolicy      {opcost:8.0f} steps/s")
+    print(f"RecurrentPPO + LSTM policy    {baseline:8.0f} steps/s")
+    print(f"ratio                         {opcost / baseline:8.3f}")
+    print(f"encoder calls per step        {calls_per_step:8.3f}  (prediction rate {1 - calls_per_step:.3f}, last round)")
+    print(f"wall time                     {time.perf_counter() - start:8.1f} s")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", nargs="+", default=list(ENV_IDS), help="env ids, each compared in turn")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--steps", type=int, default=4096, help="env steps per round and model")
     parser.add_argument("--n-envs", type=int, default=8)
@@ -83,27 +112,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (more than 1 contends with the envs on 2 cores)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    th.manual_seed(0)
-    print(
-        f"env={ENV_ID} rounds={args.rounds} steps/round={args.steps} n_envs={args.n_envs} n_steps={args.n_steps} "
-        f"batch={args.batch_size} epochs={args.epochs} hidden={args.hidden} seed=0 torch_threads={th.get_num_threads()}"
-    )
-    start = time.perf_counter()
-    models = {"opcost": build("opcost", args), "baseline": build("baseline", args)}
-    rates: dict[str, list[float]] = {name: [] for name in models}
-    for _ in range(args.rounds):
-        for name, model in models.items():
-            if name == "opcost":
-                model.policy.reset_counters()
-            rates[name].append(timed_learn(model, args.steps))
-    opcost, baseline = np.median(rates["opcost"]), np.median(rates["baseline"])
-    policy = models["opcost"].policy
-    calls_per_step = policy.encoder_calls / max(policy.rows_seen, 1)
-    print(f"OpCostPPO + OpCostPolicy      {opcost:8.0f} steps/s")
-    print(f"RecurrentPPO + LSTM policy    {baseline:8.0f} steps/s")
-    print(f"ratio                         {opcost / baseline:8.3f}")
-    print(f"encoder calls per step        {calls_per_step:8.3f}  (prediction rate {1 - calls_per_step:.3f}, last round)")
-    print(f"wall time                     {time.perf_counter() - start:8.1f} s")
+    for env_id in args.envs:
+        compare(env_id, args)
 
 
 if __name__ == "__main__":

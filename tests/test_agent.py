@@ -693,3 +693,28 @@ def test_a_gate_start_sets_an_untrained_gates_probabilities():
     th.testing.assert_close(probabilities, th.tensor([[0.9, 0.1], [0.9, 0.1]]))
     with pytest.raises(ValueError, match=r"^probability must lie in \(0, 1\), actual value: 1.0$"):
         model.policy.set_gate_start(0, 1.0)
+
+
+def saturated_game_variable_units(env_id: str) -> float:
+    """The fraction of the encoder's game-variable tanh units past 0.95 at an untrained start, over the
+    observed steps of a random episode's start."""
+    env = gym.make(env_id)
+    th.manual_seed(0)
+    policy = OpCostPolicy(env.observation_space, env.action_space, lambda _: 1e-3)
+    obs, _ = env.reset(seed=0)
+    rows = [obs["gamevariables"]]
+    env.action_space.seed(0)
+    for _ in range(40):
+        obs, *_ = env.step(env.action_space.sample())
+        if obs["observed"][0]:
+            rows.append(obs["gamevariables"])
+    env.close()
+    assert len(rows) > 10 and np.ptp(np.array(rows)[:, 0]) > 0  # some shots were fired
+    with th.no_grad():
+        units = policy.encoder.encoders["gamevariables"](th.as_tensor(np.array(rows)))
+    return float((units.abs() > 0.95).float().mean())
+
+
+def test_the_scaled_game_variables_leave_the_encoders_units_unsaturated():
+    assert saturated_game_variable_units("OpCost-Vizdoom-DefendCenter-v0") > 0.5  # raw ammo 26 and health 100
+    assert saturated_game_variable_units("OpCost-Vizdoom-DefendCenter-v1") < 0.05

@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import opcost_gym
 from opcost_gym import CategoricalTicks, OpCostWrapper, Pathway
-from opcost_gym.envs.vizdoom import DownscaleScreen
+from opcost_gym.envs.vizdoom import DownscaleScreen, ScaleGameVariables
 from tests.envs import SPACE_CASES, SpaceEnv
 
 REGISTERED_IDS = sorted(
@@ -153,6 +153,28 @@ def test_downscale_screen_averages_blocks():
     env = DownscaleScreen(SpaceEnv(spaces.Dict({"screen": spaces.Box(0, 255, (2, 4, 1), np.uint8)}), spaces.Discrete(2)))
     screen = np.array([[0, 2, 10, 20], [4, 6, 30, 40]], np.uint8)[..., None]
     np.testing.assert_array_equal(env.observation({"screen": screen})["screen"][..., 0], [[3, 25]])
+
+
+@pytest.mark.parametrize("factor", [1, 2, 4])
+def test_downscale_screen_is_the_floor_of_each_blocks_mean(factor):
+    space = spaces.Box(0, 255, (8, 12, 3), np.uint8)
+    env = DownscaleScreen(SpaceEnv(spaces.Dict({"screen": space}), spaces.Discrete(2)), factor=factor)
+    screen = np.random.default_rng(factor).integers(0, 256, space.shape, dtype=np.uint8)
+    means = screen.reshape(8 // factor, factor, 12 // factor, factor, 3).mean(axis=(1, 3))
+    small = env.observation({"screen": screen})["screen"]
+    assert small.dtype == np.uint8 and small.shape == env.observation_space["screen"].shape
+    np.testing.assert_array_equal(small, np.floor(means))
+    np.testing.assert_array_equal(env.last_screen, small)
+
+
+def test_scale_game_variables_divides_by_the_full_values_and_checks_them():
+    inner = SpaceEnv(spaces.Dict({"gamevariables": spaces.Box(-np.inf, np.inf, (2,), np.float32)}), spaces.Discrete(2))
+    env = ScaleGameVariables(inner, (26.0, 100.0))
+    np.testing.assert_allclose(env.observation({"gamevariables": np.array([13.0, 100.0], np.float32)})["gamevariables"],
+                               [0.5, 1.0])
+    for full in ((26.0,), (26.0, 0.0)):
+        with pytest.raises(ValueError, match="full must hold a value > 0 for each of the 2 game variables"):
+            ScaleGameVariables(inner, full)
 
 
 SHORT_EPISODES = {env_id: ({"max_steps": 10} if "MiniGrid" in env_id else {}) for env_id in REGISTERED_IDS}

@@ -18,6 +18,7 @@ OPCOST_IDS = (
     "OpCost-MiniGrid-MultiRoom-N6-S6-v0",
     "OpCost-MiniGrid-MultiRoom-N6-v0",
     "OpCost-Vizdoom-DefendCenter-v0",
+    "OpCost-Vizdoom-DefendCenter-v1",
 )
 
 
@@ -49,6 +50,11 @@ def register_envs() -> None:
         id="OpCost-Vizdoom-DefendCenter-v0",
         entry_point="opcost_gym.envs.vizdoom:defend_center",
         kwargs={"frame_skip": 4},
+    )
+    gym.register(  # v0 with the game variables scaled into [0, 1]
+        id="OpCost-Vizdoom-DefendCenter-v1",
+        entry_point="opcost_gym.envs.vizdoom:defend_center",
+        kwargs={"frame_skip": 4, "scale_game_variables": True},
     )
 
 
