@@ -77,9 +77,23 @@ def test_eval_json_matches_the_traces(trained_run):
     assert report["prediction_rate"]["mean"] == pytest.approx(rates.mean())
     assert report["energy"]["mean"] == pytest.approx(energies.mean())
     assert report["steps"]["mean"] == pytest.approx(lengths.mean())
+    assert report["prediction_rate_by_steps"] == pytest.approx(1 - np.mean([int(row["observed"]) for row in rows]))
     half = 1.96 * returns.std(ddof=1) / np.sqrt(3)
     assert report["return_ext"]["high"] == pytest.approx(returns.mean() + half)
     assert 0 <= report["success"]["low"] <= report["success"]["mean"] <= report["success"]["high"] <= 1
+
+
+def test_a_trace_row_holds_the_state_of_the_decision_and_the_state_after_it(trained_run):
+    with open(trained_run / "traces.csv", newline="") as file:
+        rows = list(csv.DictReader(file))
+    facts = ("x", "y", "dir", "obstacle_distance")
+    assert {f"next_{fact}" for fact in facts} <= set(rows[0])
+    pairs = [(row, after) for row, after in zip(rows, rows[1:]) if row["episode"] == after["episode"]]
+    assert pairs
+    for row, after in pairs:  # the state after one step is the state in which the next decision is taken
+        assert [row[f"next_{fact}"] for fact in facts] == [after[fact] for fact in facts]
+    moves = [row for row in rows if (row["x"], row["y"]) != (row["next_x"], row["next_y"])]
+    assert moves and all(row["action"] == "2" for row in moves)  # only MiniGrid's forward moves the agent
 
 
 def test_plot_writes_the_figures(trained_run, tmp_path):

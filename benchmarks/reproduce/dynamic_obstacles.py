@@ -31,13 +31,18 @@ SLUG = "dynamic_obstacles"
 
 
 def obstacle_analysis(run) -> dict:
-    """Prediction rate per distance to the nearest obstacle, and their correlation over steps."""
+    """Prediction rate per distance to the nearest obstacle, and their correlation over steps: in the
+    state each decision was taken in (before the step), and in the state it observed or predicted
+    (after the step)."""
     rows = read_traces(run)
-    distance = np.array([row["obstacle_distance"] for row in rows])
     predicted = 1 - np.array([row["observed"] for row in rows])
-    per_distance = prediction_rate_by(rows, lambda row: int(row["obstacle_distance"]))
-    correlation = float(np.corrcoef(distance, predicted)[0, 1]) if predicted.std() > 0 else None
-    return {"per_distance": per_distance, "pearson_distance_vs_predict": correlation}
+    analysis = {}
+    for when, key in (("decided_in", "obstacle_distance"), ("perceived", "next_obstacle_distance")):
+        distance = np.array([row[key] for row in rows])
+        correlation = float(np.corrcoef(distance, predicted)[0, 1]) if predicted.std() > 0 else None
+        analysis[when] = {"per_distance": prediction_rate_by(rows, lambda row, key=key: int(row[key])),
+                          "pearson_distance_vs_predict": correlation}
+    return analysis
 
 
 def main() -> None:

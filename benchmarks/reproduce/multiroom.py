@@ -35,16 +35,21 @@ PAPER = "Fig. 3.5/3.6: goal reached; predicts inside rooms, observes at doors"
 
 
 def door_analysis(run) -> dict:
+    """The observe rate at or next to doors (door distance <= 1) against inside rooms: in the state
+    each decision was taken in (before the step), and in the state it observed or predicted (after)."""
     rows = read_traces(run)
-    near = np.array([row["door_distance"] <= 1 for row in rows])
     observed = np.array([row["observed"] for row in rows])
-    return {
-        "observe_rate_at_or_next_to_doors": float(observed[near].mean()) if near.any() else None,
-        "observe_rate_inside_rooms": float(observed[~near].mean()) if (~near).any() else None,
-        "steps_at_or_next_to_doors": int(near.sum()),
-        "steps_inside_rooms": int((~near).sum()),
-        "prediction_rate_by_door_distance": prediction_rate_by(rows, lambda row: int(row["door_distance"])),
-    }
+    analysis = {}
+    for when, key in (("decided_in", "door_distance"), ("perceived", "next_door_distance")):
+        near = np.array([row[key] <= 1 for row in rows])
+        analysis[when] = {
+            "observe_rate_at_or_next_to_doors": float(observed[near].mean()) if near.any() else None,
+            "observe_rate_inside_rooms": float(observed[~near].mean()) if (~near).any() else None,
+            "steps_at_or_next_to_doors": int(near.sum()),
+            "steps_inside_rooms": int((~near).sum()),
+            "prediction_rate_by_door_distance": prediction_rate_by(rows, lambda row, key=key: int(row[key])),
+        }
+    return analysis
 
 
 def main() -> None:

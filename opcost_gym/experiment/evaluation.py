@@ -47,12 +47,17 @@ def _wilson(successes: list[float]) -> dict[str, float]:
 
 def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     """Means over episodes with 95% intervals (Wilson's for the success rate, normal for the rest) of
-    success, extrinsic return, prediction rate, energy, ticks, steps and each pathway's count."""
+    success, extrinsic return, prediction rate, energy, ticks, steps and each pathway's count, and
+    ``prediction_rate_by_steps``: the predicted steps over all steps, which weighs long episodes
+    more than the episode mean does. A step is one gate decision: the observation at reset is always
+    observed and counts in neither."""
     summary: dict[str, Any] = {"episodes": len(episodes)}
     for key in ("success", "return_ext", "prediction_rate", "energy", "ticks", "steps"):
         if all(episode.get(key) is not None for episode in episodes):
             values = [float(episode[key]) for episode in episodes]
             summary[key] = _wilson(values) if key == "success" else _interval(values)
+    steps = sum(episode["steps"] for episode in episodes)
+    summary["prediction_rate_by_steps"] = sum(e["prediction_rate"] * e["steps"] for e in episodes) / steps
     summary["op_counts"] = {name: _interval([e["op_counts"][name] for e in episodes]) for name in episodes[0]["op_counts"]}
     return summary
 
@@ -73,7 +78,8 @@ def episode_steps(model, env: gym.Env, seed: int, deterministic: bool = True) ->
 def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = False, video: int = 0,
              video_format: str = "mp4") -> dict[str, Any]:
     """Plays ``episodes`` episodes of the run's model (episode ``i`` reset with ``seed + i``) and writes
-    ``eval.json``, ``traces.csv`` (one row per step), for pixel envs ``frames.npz`` and, with
+    ``eval.json``, ``traces.csv`` (one row per step: ``traces`` says what it holds), for pixel envs
+    ``frames.npz`` and, with
     ``video``, the first ``video`` episodes as ``episodes.mp4`` (``video_format="gif"``, or without
     ffmpeg: ``episodes.gif``), a frame per step (``opcost_gym.experiment.video``).
 
@@ -102,10 +108,12 @@ def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool 
                 decisions.append(bool(info["observed"]))
                 video_frames.append(decision_frame(*scene_and_view(env), decisions))
             return_ext += info["reward_ext"]
+            next_facts = {f"next_{key}": value for key, value in env_facts(env).items()}
             rows.append({
                 "episode": episode, "step": step, **facts,
                 "op": info["op"], "pathway": pathway_names[info["op"]], "observed": int(info["observed"]),
                 "action": int(np.asarray(action)[1]), "reward_ext": info["reward_ext"], "reward_ops": info["reward_ops"],
+                **next_facts,
             })
             if has_screen and step % FRAME_EVERY == 0:
                 frames.append(env.get_wrapper_attr("last_screen"))

@@ -94,12 +94,14 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
 
 
 def obstacle_distance(run: Path, path: Path) -> Path:
-    """Histogram of the distance to the nearest obstacle when observing vs predicting, and the
-    prediction rate at each distance (with the number of steps there)."""
+    """Histogram of the distance to the nearest obstacle in the state each step observed or predicted
+    (the state after it), and the prediction rate at each distance (with the number of steps there)."""
     rows = [row for row in read_traces(run) if row.get("obstacle_distance") is not None]
     if not rows:
         raise RunError(f"{run}'s traces record no obstacle distance: it is not a Dynamic-Obstacles run")
-    distance = np.array([row["obstacle_distance"] for row in rows])
+    if "next_obstacle_distance" not in rows[0]:
+        raise RunError(f"{run}'s traces predate the state after each step: run `opcost eval {run}` again")
+    distance = np.array([row["next_obstacle_distance"] for row in rows])
     observed = np.array([row["observed"] for row in rows], dtype=bool)
     bins = np.arange(distance.min(), distance.max() + 2) - 0.5
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
@@ -107,14 +109,14 @@ def obstacle_distance(run: Path, path: Path) -> Path:
              label=["observe", "predict"])
     top.set_ylabel("steps")
     top.legend()
-    by_distance = prediction_rate_by(rows, lambda row: row["obstacle_distance"])
+    by_distance = prediction_rate_by(rows, lambda row: row["next_obstacle_distance"])
     bottom.bar(list(by_distance), [g["prediction_rate"] for g in by_distance.values()], color=PREDICT_COLOUR)
     for d, g in by_distance.items():
         bottom.text(d, g["prediction_rate"] + 0.02, str(g["steps"]), ha="center", fontsize=8)
     bottom.set_ylim(0, 1.1)
     bottom.set_ylabel("prediction rate")
     bottom.set_title("prediction rate by distance (above each bar: steps at that distance)", fontsize=9)
-    bottom.set_xlabel("distance to the nearest obstacle (cells)")
+    bottom.set_xlabel("distance to the nearest obstacle in the state observed or predicted (cells)")
     fig.tight_layout()
     return _save(fig, path)
 

@@ -1,5 +1,11 @@
 """What an evaluation trace records about the env at each step.
 
+A row of ``traces.csv`` is one step, that is one decision of the gate and the actor: the facts of
+the state in which they were taken (before the step; ``x``, ``obstacle_distance``, ...), the
+``pathway`` chosen, whether it ``observed``, the env ``action``, the rewards, and the facts of the
+state after the step (``next_x``, ``next_obstacle_distance``, ...): the state that pathway perceived,
+or predicted (a pathway of several ticks perceives after the first; the facts are after the last).
+
 * ``env_facts``: the agent's position and direction in MiniGrid; the distance to the nearest obstacle
   in Dynamic-Obstacles; in MultiRoom, whether the agent is on or facing a door and the distance to
   the nearest door.
