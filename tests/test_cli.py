@@ -293,7 +293,7 @@ def test_a_sweep_on_a_local_ray_instance_tabulates_its_jobs(tmp_path):
     assert result.exit_code == 0, result.output
     assert "sweep: 100%" in result.output and "2/2" in result.output
     table = (out / "sweep.md").read_text().splitlines()
-    assert table[2].startswith("| 0 | 2 | 4 |") and "n/a" not in table[2]
+    assert table[4].startswith("| 0 | 2 | 4 |") and "n/a" not in table[4]
     assert all((out / f"lam0_seed{seed}" / "eval.json").is_file() for seed in (0, 1))
 
 
@@ -308,14 +308,14 @@ def test_a_sweep_run_again_skips_finished_jobs_and_retries_failed_ones(tmp_path)
     result = invoke(*sweep_args)
     assert result.exit_code == 2
     assert "1 of 2 jobs failed" in result.output and "state.json is corrupted" in result.output
-    assert (out / "sweep.md").read_text().splitlines()[2].startswith("| 0 | 1 | 2 |")  # the finished row is kept
+    assert (out / "sweep.md").read_text().splitlines()[4].startswith("| 0 | 1 | 2 |")  # the finished row is kept
 
     shutil.rmtree(broken)
     finished = (out / "lam0_seed0" / "eval.json").stat().st_mtime_ns
     result = invoke(*sweep_args)
     assert result.exit_code == 0, result.output
     assert (out / "lam0_seed0" / "eval.json").stat().st_mtime_ns == finished  # not redone
-    assert (out / "sweep.md").read_text().splitlines()[2].startswith("| 0 | 2 | 4 |")
+    assert (out / "sweep.md").read_text().splitlines()[4].startswith("| 0 | 2 | 4 |")
     result = invoke("sweep", ENV, "--lam", 0, "--seeds", 1, "--steps", 64, *TINY, "--out", out)
     assert result.exit_code == 2 and "lam0_seed0 holds a run of another config" in result.output
 
@@ -351,9 +351,9 @@ def test_sweep_tabulates_two_lams(tmp_path):
                     "--out", out)
     assert result.exit_code == 0, result.output
     table = (out / "sweep.md").read_text().splitlines()
-    assert table[0].startswith("| λ | seeds | episodes | success | return_ext | prediction_rate | energy |")
-    assert [line.split("|")[1].strip() for line in table[2:]] == ["0", "0.2"]
-    assert table[2].count("± n/a") == 4 and "± 0.000" not in table[2]  # no spread over one seed
+    assert table[2].startswith("| λ | seeds | episodes | success | return_ext | prediction_rate | energy |")
+    assert [line.split("|")[1].strip() for line in table[4:]] == ["0", "0.2"]
+    assert table[4].count("[n/a]") == 4 and "0.000, " not in table[4]  # no spread over one seed
     csv_lines = (out / "sweep.csv").read_text().splitlines()
     assert len(csv_lines) == 3 and csv_lines[0].startswith("lam,seeds,episodes,success_mean")
     for name in ("lam0_seed0", "lam0.2_seed0"):

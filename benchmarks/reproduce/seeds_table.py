@@ -1,8 +1,10 @@
 """Tabulates the Dynamic-Obstacles runs on seeds (``benchmarks/results/dynamic_obstacles_seeds/``):
 the lam = 0 base runs of each recipe, and the forks of each seed's base with each objective; and the
 random time costs (``benchmarks/results/dynamic_obstacles_random_delay/``). Prints markdown: a row
-per recipe or objective, with the mean and the worst seed; ``--figures`` also draws each tuned
-objective's learning curves (lam among them) over its seeds.
+per recipe or objective, over seeds: the mean with its 95% bootstrap interval, the interquartile
+mean, the worst and best seed (``opcost_gym.experiment.seeds``). ``--figures`` also draws each tuned
+objective's learning curves (lam among them) over its seeds, the frontier of each method, and the
+performance profile of the learned and the random gate.
 
     python benchmarks/reproduce/seeds_table.py [--figures]
 """
@@ -17,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from opcost_gym.experiment import RunError, RunFolder, learning_curves
+from opcost_gym.experiment.plots import frontier, performance_profile
+from opcost_gym.experiment.seeds import over_seeds
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 SEEDS = RESULTS / "dynamic_obstacles_seeds"
@@ -54,6 +58,13 @@ def seed_rows(group: Path) -> list[dict]:
     return rows
 
 
+def seed_stats(values: list[float]) -> str:
+    """``mean [low, high] · IQM · worst to best`` over seeds."""
+    stats = over_seeds(values)
+    interval = "n/a" if stats["low"] is None else f"{stats['low']:.2f}, {stats['high']:.2f}"
+    return f"{stats['mean']:.2f} [{interval}] · {stats['iqm']:.2f} · {stats['min']:.2f} to {stats['max']:.2f}"
+
+
 def base_table(groups: dict[str, Path]) -> list[str]:
     lines = ["| recipe | solved (rolling success 0.9 by 150k) | solved at, per seed | success: mean (worst) | "
              "prediction rate | train min per seed |", "|---|---|---|---|---|---|"]
@@ -70,8 +81,8 @@ def base_table(groups: dict[str, Path]) -> list[str]:
 
 
 def fork_table(groups: dict[str, Path]) -> list[str]:
-    lines = ["| objective | seeds | success: mean (worst) | prediction rate: mean (range) | within 0.03 of the target | "
-             "per seed (success @ prediction) | final λ, per seed | train min per seed |",
+    lines = ["| objective | seeds | success: mean [95% CI] · IQM · worst to best | prediction rate: the same | "
+             "within 0.03 of the target | per seed (success @ prediction) | final λ, per seed | train min per seed |",
              "|---|---|---|---|---|---|---|---|"]
     for name, group in groups.items():
         rows = seed_rows(group)
@@ -83,8 +94,7 @@ def fork_table(groups: dict[str, Path]) -> list[str]:
         within = "" if target is None else f"{sum(abs(p - target) <= 0.03 for p in prediction)} of {len(rows)}"
         per_seed = ", ".join(f"{row['seed']}: {row['success']:.2f} @ {row['prediction']:.2f}" for row in rows)
         lams = ", ".join(f"{row['lam']:.3f}" for row in rows if row["lam"] is not None)
-        lines.append(f"| {name} | {len(rows)} | {np.mean(success):.2f} ({min(success):.2f}) | "
-                     f"{np.mean(prediction):.2f} ({min(prediction):.2f} to {max(prediction):.2f}) | {within} | {per_seed} | "
+        lines.append(f"| {name} | {len(rows)} | {seed_stats(success)} | {seed_stats(prediction)} | {within} | {per_seed} | "
                      f"{lams} | {np.mean([row['minutes'] for row in rows]):.1f} |")
     return lines
 
@@ -110,12 +120,33 @@ def random_gate_table() -> list[str]:
     return lines
 
 
+def seed_runs(group: Path) -> list[Path]:
+    return sorted(path.parent for path in group.glob("*/eval.json"))
+
+
 def draw_figures(forks: str) -> None:
-    (SEEDS / forks / "figures").mkdir(exist_ok=True)
+    figures = SEEDS / forks / "figures"
+    figures.mkdir(exist_ok=True)
     for group in sorted((SEEDS / forks).glob("*")):
         if re.search(r"target|minsuccess", group.name):
-            runs = sorted(path.parent for path in group.glob("*/model.zip"))
-            learning_curves(runs, SEEDS / forks / "figures" / f"{group.name}_learning_curves.png")
+            learning_curves(seed_runs(group), figures / f"{group.name}_learning_curves.png")
+    if forks != "forks_predloss":
+        return
+    folder = SEEDS / forks
+    methods = {
+        "paper's bonus (λ 0.015, 0.02)": ["bonus_lam0.015", "bonus_lam0.02"],
+        "charge, fixed λ (0.02, 0.05, 0.1)": ["charge_lam0.02", "charge_lam0.05", "charge_lam0.1"],
+        "charge, target rate (0.25, 0.5, 0.75)": ["charge_target0.25", "charge_target0.5", "charge_target0.75"],
+        "random gate at the target rates": ["random_gate_target0.25", "random_gate_target0.5", "random_gate_target0.75"],
+    }
+    frontier({name: [seed_runs(folder / group) for group in groups] for name, groups in methods.items()},
+             figures / "frontier.png", title="Dynamic-Obstacles 8x8, forked from each seed's lam = 0 base")
+    profiles = {f"{gate} {target}": seed_runs(folder / f"{prefix}{target}")
+                for target in ("0.25", "0.5", "0.75")
+                for gate, prefix in (("learned", "charge_target"), ("random", "random_gate_target"))}
+    performance_profile(profiles, figures / "performance_profile.png",
+                        title="success over seeds: learned gate against a random gate at the same rate",
+                        linestyles={name: "--" for name in profiles if name.startswith("random")})
 
 
 if __name__ == "__main__":

@@ -7,6 +7,8 @@
 * ``episode_paths``: episode paths on the rendered grid, cells coloured observe / predict / both (3.6).
 * ``mean_frames``: the mean ViZDoom frame when observing vs predicting (3.8).
 * ``plot_runs``: every figure that the given runs have data for.
+* ``frontier`` and ``performance_profile``: methods compared over seeds, from each seed's
+  ``eval.json``: the trade-off each method's settings reach, and the distribution of seeds' scores.
 """
 
 from __future__ import annotations
@@ -25,9 +27,11 @@ import numpy as np  # noqa: E402
 from opcost_gym.experiment.config import make_env  # noqa: E402
 from opcost_gym.experiment.evaluation import prediction_rate_by, read_traces  # noqa: E402
 from opcost_gym.experiment.run_folder import RunError, RunFolder  # noqa: E402
+from opcost_gym.experiment.seeds import BOOTSTRAP_REPS, over_seeds, seeded_bootstrap  # noqa: E402
 from opcost_gym.sb3.callbacks import CONSTRAINTS  # noqa: E402
 
-__all__ = ["learning_curves", "obstacle_distance", "episode_paths", "mean_frames", "plot_runs", "DPI"]
+__all__ = ["learning_curves", "obstacle_distance", "episode_paths", "mean_frames", "plot_runs", "frontier",
+           "frontier_points", "performance_profile", "DPI"]
 
 DPI = 100
 OBSERVE_COLOUR, PREDICT_COLOUR, BOTH_COLOUR = "#d62728", "#1f77b4", "#e377c2"
@@ -191,3 +195,70 @@ def plot_runs(runs: list[Path], out: Path) -> tuple[list[Path], list[str]]:
             except RunError:  # the figure is for another kind of env
                 continue
     return written, notes
+
+
+def _seed_means(runs: list[Path], metric: str) -> np.ndarray:
+    """Each run's evaluation mean of ``metric``; ``RunError`` for a run not evaluated."""
+    return np.array([RunFolder(run).read_eval()[metric]["mean"] for run in runs])
+
+
+def _error(stats: dict) -> list[float]:
+    return [0.0, 0.0] if stats["low"] is None else [stats["mean"] - stats["low"], stats["high"] - stats["mean"]]
+
+
+def frontier_points(methods: dict[str, list[list[Path]]], metric: str = "success") -> dict[str, list[tuple[dict, dict]]]:
+    """For each method, a point per setting in order of prediction rate: ``over_seeds`` of the seeds'
+    prediction rates and of their ``metric``. ``methods`` maps a method's name to its settings, each
+    the run folders of its seeds."""
+    if not methods or not all(methods.values()) or not all(all(setting) for setting in methods.values()):
+        raise ValueError("methods must map each name to settings, each a non-empty list of seed runs")
+    return {name: sorted(((over_seeds(_seed_means(runs, "prediction_rate")), over_seeds(_seed_means(runs, metric)))
+                          for runs in settings), key=lambda point: point[0]["mean"])
+            for name, settings in methods.items()}
+
+
+def frontier(methods: dict[str, list[list[Path]]], path: Path, metric: str = "success", title: str = "") -> Path:
+    """The trade-off each method reaches (``frontier_points``): a point per setting at its mean
+    prediction rate (x) and mean ``metric`` (y) over seeds, with 95% bootstrap intervals over seeds on
+    both axes, and a line per method through its settings."""
+    points = frontier_points(methods, metric)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, method_points in points.items():
+        x = [p["mean"] for p, _ in method_points]
+        y = [s["mean"] for _, s in method_points]
+        ax.errorbar(x, y, xerr=np.array([_error(p) for p, _ in method_points]).T,
+                    yerr=np.array([_error(s) for _, s in method_points]).T, marker="o", capsize=3,
+                    label=f"{name} ({len(methods[name][0])} seeds)")
+    ax.set_xlabel("prediction rate (mean over seeds, 95% interval)")
+    ax.set_ylabel(f"{metric.replace('_', ' ')} (mean over seeds, 95% interval)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def performance_profile(methods: dict[str, list[Path]], path: Path, metric: str = "success", title: str = "",
+                        linestyles: dict[str, str] | None = None) -> Path:
+    """rliable's performance profile: for each method (its seed runs), the fraction of seeds whose
+    mean ``metric`` exceeds each threshold, with 95% bootstrap bands; ``linestyles`` by method name
+    (solid by default)."""
+    from rliable import library, plot_utils
+
+    if not methods or not all(methods.values()):
+        raise ValueError("methods must map each name to a non-empty list of seed runs")
+    scores = {name: _seed_means(runs, metric).reshape(-1, 1) for name, runs in methods.items()}
+    low = min(float(s.min()) for s in scores.values())
+    high = max(float(s.max()) for s in scores.values())
+    thresholds = np.linspace(min(low, 0.0), high, 101)
+    with seeded_bootstrap():
+        profiles, bands = library.create_performance_profile(scores, thresholds, reps=BOOTSTRAP_REPS)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    plot_utils.plot_performance_profiles(profiles, thresholds, performance_profile_cis=bands, ax=ax,
+                                         linestyles={name: (linestyles or {}).get(name, "-") for name in profiles},
+                                         xlabel=f"{metric.replace('_', ' ')} threshold τ",
+                                         ylabel="fraction of seeds above τ")
+    ax.legend(ax.get_lines(), list(profiles), fontsize=8)  # the lines, drawn in the order of the methods
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -25,6 +25,7 @@ from tqdm import tqdm
 from opcost_gym.experiment.config import TrainConfig
 from opcost_gym.experiment.evaluation import evaluate
 from opcost_gym.experiment.run_folder import RunError, RunFolder
+from opcost_gym.experiment.seeds import over_seeds
 from opcost_gym.experiment.training import train, use_threads
 
 __all__ = ["sweep", "run_jobs", "aggregate", "BACKENDS", "run_name", "SweepError"]
@@ -65,8 +66,9 @@ def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> tup
 
 
 def aggregate(runs: list[Path]) -> list[dict[str, Any]]:
-    """One row per ``lam``: the mean and standard deviation over seeds of each run's evaluation means
-    (``sweep.md`` writes "n/a" for the spread of a single seed)."""
+    """One row per ``lam``: over the seeds of each run's evaluation means, ``<metric>_mean``,
+    ``_low`` and ``_high`` (a 95% bootstrap interval, ``None`` for one seed), ``_iqm``, ``_min`` and
+    ``_max`` (``seeds.over_seeds``)."""
     by_lam: dict[float, list[dict[str, Any]]] = {}
     for run in map(RunFolder, runs):
         by_lam.setdefault(run.read_config().lam, []).append(run.read_eval())
@@ -77,8 +79,8 @@ def aggregate(runs: list[Path]) -> list[dict[str, Any]]:
         for column in _COLUMNS:
             values = [r[column]["mean"] for r in reports if column in r]
             if values:
-                row[f"{column}_mean"] = float(np.mean(values))
-                row[f"{column}_std"] = float(np.std(values))
+                stats = over_seeds(values)
+                row.update({f"{column}_{name}": stats[name] for name in ("mean", "low", "high", "iqm", "min", "max")})
         rows.append(row)
     return rows
 
@@ -90,11 +92,14 @@ def _write_tables(rows: list[dict[str, Any]], out: Path) -> None:
         writer.writeheader()
         writer.writerows(rows)
     header = ["λ", "seeds", "episodes"] + [c for c in _COLUMNS if f"{c}_mean" in fields]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = ["Each cell: the mean over seeds [its 95% bootstrap interval; n/a for one seed].", "",
+             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
         cells = [f"{row['lam']:g}", str(row["seeds"]), str(row["episodes"])]
-        spread = (lambda c: f" ± {row[f'{c}_std']:.3f}") if row["seeds"] > 1 else (lambda c: " ± n/a")
-        cells += [f"{row[f'{c}_mean']:.3f}{spread(c)}" for c in _COLUMNS if f"{c}_mean" in fields]
+        for column in (c for c in _COLUMNS if f"{c}_mean" in fields):
+            low, high = row[f"{column}_low"], row[f"{column}_high"]
+            interval = "n/a" if low is None else f"{low:.3f}, {high:.3f}"
+            cells.append(f"{row[f'{column}_mean']:.3f} [{interval}]")
         lines.append("| " + " | ".join(cells) + " |")
     (out / "sweep.md").write_text("\n".join(lines) + "\n")
 
