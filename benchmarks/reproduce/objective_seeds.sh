@@ -3,11 +3,17 @@
 # (the gate held at observe throughout, the latent-prediction loss on), 50k steps each, evaluated
 # on 100 episodes. Two runs at a time; a finished run is not redone; a form's name picks it:
 #   bash benchmarks/reproduce/objective_seeds.sh [FORM ...]
+# ENV_ID, BASES, OUT, SEED_LIST and STEPS pick another env, e.g. MultiRoom N4-S5 on 3 seeds:
+#   ENV_ID=OpCost-MiniGrid-MultiRoom-N4-S5-v0 BASES=benchmarks/results/multiroom_seeds/n4s5_base_450k \
+#   OUT=benchmarks/results/multiroom_seeds/n4s5_forks SEED_LIST="0 1 2" STEPS=100000 \
+#   bash benchmarks/reproduce/objective_seeds.sh charge_target0.5 charge_target0.7
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 BASES=${BASES:-benchmarks/results/dynamic_obstacles_seeds/base_held_predloss}
 OUT=${OUT:-benchmarks/results/dynamic_obstacles_seeds/forks_predloss}
-ENV_ID=OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0
+ENV_ID=${ENV_ID:-OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0}
+SEED_LIST=${SEED_LIST:-"0 1 2 3 4"}
+STEPS=${STEPS:-50000}
 declare -A FORMS=(
   [bonus_lam0.015]="--cost-form bonus --lam 0.015"
   [bonus_lam0.02]="--cost-form bonus --lam 0.02"
@@ -16,6 +22,7 @@ declare -A FORMS=(
   [charge_lam0.1]="--cost-form charge --lam 0.1"
   [charge_target0.25]="--cost-form charge --target-prediction 0.25 --lam-kp 0.5"
   [charge_target0.5]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5"
+  [charge_target0.7]="--cost-form charge --target-prediction 0.7 --lam-kp 0.5"
   [charge_target0.75]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5"
   [charge_target0.5_start0.9]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --gate-start-observe 0.9"
   [charge_minsuccess0.95_start0.9]="--cost-form charge --min-success 0.95 --lam-kp 0.5 --gate-start-observe 0.9"
@@ -25,7 +32,7 @@ FORM_NAMES=("$@")
 [ ${#FORM_NAMES[@]} -eq 0 ] && FORM_NAMES=("${!FORMS[@]}")
 jobs_list() {
   for name in "${FORM_NAMES[@]}"; do
-    for seed in 0 1 2 3 4; do
+    for seed in $SEED_LIST; do
       echo "$name $seed"
     done
   done
@@ -34,11 +41,11 @@ run_one() {
   local name=$1 seed=$2 run="$OUT/$1/seed$2"
   [ -f "$run/eval.json" ] && return 0
   rm -rf "$run"
-  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/lam0_seed$seed" --seed "$seed" --steps 50000 \
+  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/lam0_seed$seed" --seed "$seed" --steps "$STEPS" \
     --n-envs 16 ${FORMS[$name]} --out "$run" > /dev/null 2> "/tmp/fork_${name}_$seed.err" || { tail -1 "/tmp/fork_${name}_$seed.err"; return 0; }
   .venv/bin/opcost eval "$run" --episodes 100
 }
 export -f run_one
-export OUT BASES ENV_ID
+export OUT BASES ENV_ID STEPS
 export FORMS_DUMP="$(declare -p FORMS)"
 jobs_list | xargs -P 2 -L 1 bash -c 'eval "$FORMS_DUMP"; run_one $0 $1'
