@@ -25,7 +25,7 @@ from opcost_gym.experiment.seeds import over_seeds
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 SEEDS = RESULTS / "dynamic_obstacles_seeds"
 RANDOM_DELAY = RESULTS / "dynamic_obstacles_random_delay"
-BASES = ("free_gate", "hold_gate", "base_held", "base_held_predloss")
+BASES = ("free_gate", "hold_gate", "base_held", "base_held_predloss", "base_sequence_minibatches")
 FORKS = ("forks_predloss", "forks_held")
 
 
@@ -66,8 +66,8 @@ def seed_stats(values: list[float]) -> str:
 
 
 def base_table(groups: dict[str, Path]) -> list[str]:
-    lines = ["| recipe | solved (rolling success 0.9 by 150k) | solved at, per seed | success: mean (worst) | "
-             "prediction rate | train min per seed |", "|---|---|---|---|---|---|"]
+    lines = ["| recipe | solved (rolling success 0.9 by 150k) | solved at, per seed | "
+             "success: mean [95% CI] · IQM · worst to best | prediction rate | train min per seed |", "|---|---|---|---|---|---|"]
     for group, folder in groups.items():
         rows = seed_rows(folder)
         if not rows:
@@ -75,7 +75,7 @@ def base_table(groups: dict[str, Path]) -> list[str]:
         solved = sum(row["solved_at"] is not None for row in rows)
         steps = ", ".join("never" if row["solved_at"] is None else f"{row['solved_at'] / 1000:.0f}k" for row in rows)
         success = [row["success"] for row in rows]
-        lines.append(f"| {group} | **{solved} of {len(rows)}** | {steps} | {np.mean(success):.2f} ({min(success):.2f}) | "
+        lines.append(f"| {group} | **{solved} of {len(rows)}** | {steps} | {seed_stats(success)} | "
                      f"{np.mean([row['prediction'] for row in rows]):.2f} | {np.mean([row['minutes'] for row in rows]):.1f} |")
     return lines
 
@@ -101,7 +101,7 @@ def fork_table(groups: dict[str, Path]) -> list[str]:
 
 def random_gate_table() -> list[str]:
     """The learned gate against the random gate forked from the same base at the rate it reached."""
-    lines = ["| target | seeds | learned gate: success, mean (worst) | random gate: success, mean (worst) | "
+    lines = ["| target | seeds | learned gate: success, mean [95% CI] · IQM · worst to best | random gate: the same | "
              "prediction, learned / random | learned minus random, per seed | learned better |",
              "|---|---|---|---|---|---|---|"]
     for random_group in sorted((SEEDS / "forks_predloss").glob("random_gate_target*")):
@@ -115,8 +115,8 @@ def random_gate_table() -> list[str]:
         gaps = ", ".join(f"{seed}: {a - b:+.2f}" for seed, a, b in zip(seeds, ours, theirs))
         rates = (f"{np.mean([learned[seed]['prediction'] for seed in seeds]):.2f} / "
                  f"{np.mean([random[seed]['prediction'] for seed in seeds]):.2f}")
-        lines.append(f"| {target} | {len(seeds)} | {np.mean(ours):.2f} ({min(ours):.2f}) | {np.mean(theirs):.2f} "
-                     f"({min(theirs):.2f}) | {rates} | {gaps} | {sum(a > b for a, b in zip(ours, theirs))} of {len(seeds)} |")
+        lines.append(f"| {target} | {len(seeds)} | {seed_stats(ours)} | {seed_stats(theirs)} | {rates} | {gaps} | "
+                     f"{sum(a > b for a, b in zip(ours, theirs))} of {len(seeds)} |")
     return lines
 
 
