@@ -43,4 +43,4 @@ def test_committed_model_re_evaluates_to_its_eval_json(run, tmp_path):
         shutil.copy(run / name, copy / name)
     evaluate(copy, episodes=committed["episodes"], seed=committed["seed"], deterministic=committed["deterministic"])
     again = RunFolder(copy).read_eval()
-    assert again == committed
+    assert {key: again[key] for key in committed} == committed  # what it holds; newer files hold more
