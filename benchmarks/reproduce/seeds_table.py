@@ -1,6 +1,7 @@
 """Tabulates the Dynamic-Obstacles runs on seeds (``benchmarks/results/dynamic_obstacles_seeds/``):
 the lam = 0 base runs of each recipe, and the forks of each seed's base with each objective; and the
-random time costs (``benchmarks/results/dynamic_obstacles_random_delay/``). Prints markdown: a row
+random time costs (``benchmarks/results/dynamic_obstacles_random_delay/``); and the MultiRoom bases and
+forks (``benchmarks/results/multiroom_seeds/``). Prints markdown: a row
 per recipe or objective, over seeds: the mean with its 95% bootstrap interval, the interquartile
 mean, the worst and best seed (``opcost_gym.experiment.seeds``). ``--figures`` also draws each tuned
 objective's learning curves (lam among them) over its seeds, the frontier of each method, and the
@@ -25,6 +26,9 @@ from opcost_gym.experiment.seeds import over_seeds
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 SEEDS = RESULTS / "dynamic_obstacles_seeds"
 RANDOM_DELAY = RESULTS / "dynamic_obstacles_random_delay"
+MULTIROOM = RESULTS / "multiroom_seeds"
+MULTIROOM_BASES = ("n4s5_base_450k", "n6s6_base", "n6s6_free_gate_1200k")
+MULTIROOM_FORKS = ("n4s5_forks", "n6s6_forks")
 BASES = ("free_gate", "hold_gate", "base_held", "base_held_predloss", "base_sequence_minibatches")
 FORKS = ("forks_predloss", "forks_held")
 
@@ -48,6 +52,7 @@ def seed_rows(group: Path) -> list[dict]:
         summary = folder.read_summary()
         rows.append({
             "seed": config.seed,
+            "steps": config.steps,
             "target": config.target_prediction,
             "solved_at": summary["bonus_switched_at"],
             "minutes": summary["train_seconds"] / 60,
@@ -66,7 +71,7 @@ def seed_stats(values: list[float]) -> str:
 
 
 def base_table(groups: dict[str, Path]) -> list[str]:
-    lines = ["| recipe | solved (rolling success 0.9 by 150k) | solved at, per seed | "
+    lines = ["| recipe | solved (rolling success 0.9 within the run's steps) | solved at, per seed | "
              "success: mean [95% CI] · IQM · worst to best | prediction rate | train min per seed |", "|---|---|---|---|---|---|"]
     for group, folder in groups.items():
         rows = seed_rows(folder)
@@ -75,7 +80,7 @@ def base_table(groups: dict[str, Path]) -> list[str]:
         solved = sum(row["solved_at"] is not None for row in rows)
         steps = ", ".join("never" if row["solved_at"] is None else f"{row['solved_at'] / 1000:.0f}k" for row in rows)
         success = [row["success"] for row in rows]
-        lines.append(f"| {group} | **{solved} of {len(rows)}** | {steps} | {seed_stats(success)} | "
+        lines.append(f"| {group} | **{solved} of {len(rows)}** by {rows[0]['steps'] / 1000:.0f}k | {steps} | {seed_stats(success)} | "
                      f"{np.mean([row['prediction'] for row in rows]):.2f} | {np.mean([row['minutes'] for row in rows]):.1f} |")
     return lines
 
@@ -99,14 +104,14 @@ def fork_table(groups: dict[str, Path]) -> list[str]:
     return lines
 
 
-def random_gate_table() -> list[str]:
+def random_gate_table(forks: Path) -> list[str]:
     """The learned gate against the random gate forked from the same base at the rate it reached."""
     lines = ["| target | seeds | learned gate: success, mean [95% CI] · IQM · worst to best | random gate: the same | "
              "prediction, learned / random | learned minus random, per seed | learned better |",
              "|---|---|---|---|---|---|---|"]
-    for random_group in sorted((SEEDS / "forks_predloss").glob("random_gate_target*")):
+    for random_group in sorted(forks.glob("random_gate_target*")):
         target = random_group.name.removeprefix("random_gate_target")
-        learned = {row["seed"]: row for row in seed_rows(SEEDS / "forks_predloss" / f"charge_target{target}")}
+        learned = {row["seed"]: row for row in seed_rows(forks / f"charge_target{target}")}
         random = {row["seed"]: row for row in seed_rows(random_group)}
         seeds = sorted(set(learned) & set(random))
         if not seeds:
@@ -159,8 +164,14 @@ if __name__ == "__main__":
         print(f"\n{forks}:\n" + "\n".join(fork_table(groups)))
         if args.figures:
             draw_figures(forks)
-    print("\nthe learned gate against a random gate at its rate:\n" + "\n".join(random_gate_table()))
+    print("\nthe learned gate against a random gate at its rate:\n" + "\n".join(random_gate_table(SEEDS / "forks_predloss")))
     settings = sorted(path for path in RANDOM_DELAY.glob("*") if path.is_dir())
     print("\nrandom time costs, lam = 0 bases:\n" + "\n".join(base_table({s.name: s / "base" for s in settings})))
     print("\nrandom time costs, target 0.5 forks:\n"
           + "\n".join(fork_table({s.name: s / "target0.5" for s in settings})))
+    print("\nMultiRoom, lam = 0 bases:\n" + "\n".join(base_table({group: MULTIROOM / group for group in MULTIROOM_BASES})))
+    for forks in MULTIROOM_FORKS:
+        groups = {path.name: path for path in sorted((MULTIROOM / forks).glob("*")) if not path.name.startswith("random_gate")}
+        print(f"\nMultiRoom {forks}:\n" + "\n".join(fork_table(groups)))
+        print(f"\nMultiRoom {forks}, the learned gate against a random gate at its rate:\n"
+              + "\n".join(random_gate_table(MULTIROOM / forks)))
