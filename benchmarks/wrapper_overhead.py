@@ -23,12 +23,11 @@ from opcost_gym.envs.minigrid import MiniGridAdapter
 ENV_IDS = ("MiniGrid-Dynamic-Obstacles-8x8-v0", "CartPole-v1")
 
 
-def steps_per_second(env: gym.Env, actions: list, wrapped: bool) -> float:
+def steps_per_second(env: gym.Env, actions: list) -> float:
     env.reset(seed=0)
     start = time.perf_counter()
-    for i, action in enumerate(actions):
-        step_action = np.array([i % 2, action]) if wrapped else action
-        _, _, terminated, truncated, _ = env.step(step_action)
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             env.reset()
     return len(actions) / (time.perf_counter() - start)
@@ -41,10 +40,12 @@ def measure(env_id: str, rounds: int, steps: int) -> dict[str, float]:
         inner = MiniGridAdapter(inner)  # drops the mission text, which cannot be masked
     wrapped = opcost_gym.OpCostWrapper(inner)
     actions = [int(a) for a in np.random.default_rng(0).integers(raw.action_space.n, size=steps)]
+    # made before the clock starts, as the raw env's are: (pathway, action) arrays as SB3 passes them
+    wrapped_actions = [np.array([i % 2, action]) for i, action in enumerate(actions)]
     raw_rates, wrapped_rates = [], []
     for _ in range(rounds):
-        raw_rates.append(steps_per_second(raw, actions, wrapped=False))
-        wrapped_rates.append(steps_per_second(wrapped, actions, wrapped=True))
+        raw_rates.append(steps_per_second(raw, actions))
+        wrapped_rates.append(steps_per_second(wrapped, wrapped_actions))
     return {
         "raw": statistics.median(raw_rates),
         "wrapped": statistics.median(wrapped_rates),
