@@ -127,6 +127,8 @@ def train(
     env_id: Optional[str] = typer.Argument(None, help="registered env id (not needed with --resume)"),
     out: Optional[Path] = typer.Option(None, help="run folder (default: runs/ENV__ALGO__lamL__seedS__TIME)"),
     resume: Optional[Path] = typer.Option(None, help="continue this killed run from its last checkpoint"),
+    until: Optional[int] = typer.Option(None, min=1, help="with --resume: the env steps to train in all, "
+                                        "instead of the run's own (recorded in its config.json)"),
     threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)"),
     **options,
 ):
@@ -137,11 +139,13 @@ def train(
     use_threads(threads)
 
     if resume is not None:
-        _guard(lambda: train_run(None, resume, resume=True))
+        _guard(lambda: train_run(None, resume, resume=True, until=until))
         typer.echo(f"resumed and finished {resume}")
         return
     if env_id is None:
         _fail("ENV_ID is needed unless --resume RUN is given")
+    if until is not None:
+        _fail("--until needs --resume RUN; a new run trains --steps")
     config = _guard(lambda: _config(env_id, **options), bad_input=(ValueError, TypeError))
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = out or Path("runs") / f"{env_id}__{config.algo}__lam{config.lam:g}__seed{config.seed}__{stamp}"

@@ -148,6 +148,21 @@ def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
     assert result.exit_code == 2 and "finished training" in result.output
 
 
+def test_resume_until_trains_a_killed_run_to_another_step_count(tmp_path, monkeypatch):
+    run = tmp_path / "killed"
+    with monkeypatch.context() as patch:
+        kill_at_update(patch, 3)  # dies after its checkpoint at step 64
+        invoke("train", ENV, "--steps", 256, "--checkpoint-every", 32, *TINY, "--out", run)
+    result = invoke("train", "--resume", run, "--until", 32)
+    assert result.exit_code == 2 and "until must be at least the 64 steps" in result.output
+    result = invoke("train", "--resume", run, "--until", 96)
+    assert result.exit_code == 0, result.output
+    assert OpCostPPO.load(run / "model.zip").num_timesteps == 96
+    assert json.loads((run / "config.json").read_text())["config"]["steps"] == 96
+    result = invoke("train", ENV, "--until", 96, "--out", tmp_path / "new")
+    assert result.exit_code == 2 and "--until needs --resume RUN" in result.output
+
+
 # the bonus switches on once a window of episodes has ended and ramps over 1000 steps (or is tuned by
 # dual ascent), so a resume that lost when it switched on, or the episodes of its window, or the tuned
 # lam, trains on another lam
@@ -525,6 +540,8 @@ def test_a_fork_starts_from_the_base_policy_with_the_trade_off_on(base_run, tmp_
         (("--from", "no/such/run"), "no/such/run is not a run folder"),
         (("--from", "{trained}"), "it trained with a trade-off on; fork a lam = 0 run"),
         (("--from", "{base}", "--bonus-after", 0.9), "it is not solved (success 0.0 in its eval.json, below 0.9)"),
+        (("--from", "{base}", "--bonus-metric", "return", "--bonus-after", 5), "it is not solved (return_ext"),
+        (("--from", "{base}", "--bonus-metric", "return"), "on the return: give --bonus-after"),
         (("--from", "{base}", "--bonus-after", 0, "--hidden-size", 32), "its hidden_size differ from this run's"),
         (("--from", "{base}", "--curriculum", '[{"size": 5}]'), "a fork starts from a solved run: it takes no curriculum"),
     ],
@@ -534,6 +551,15 @@ def test_forks_that_are_refused(args, message, base_run, trained_run, tmp_path):
     result = invoke("train", ENV, *TINY, *args, "--out", tmp_path / "fork")
     assert result.exit_code == 2 and message in " ".join(result.output.split())
     assert not (tmp_path / "fork").exists()
+
+
+def test_a_fork_on_the_return_needs_the_return_it_gives(base_run, tmp_path):
+    solved = json.loads((base_run / "eval.json").read_text())["return_ext"]["mean"]
+    fork = tmp_path / "fork"
+    result = invoke("train", ENV, "--steps", 32, *TINY, "--from", base_run, "--bonus-metric", "return",
+                    "--bonus-after", solved, "--lam", 0.5, "--out", fork)
+    assert result.exit_code == 0, result.output
+    assert (fork / "model.zip").is_file()
 
 
 def test_a_fork_of_an_unfinished_run_is_refused(base_run, tmp_path):

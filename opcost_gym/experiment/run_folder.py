@@ -73,6 +73,12 @@ class RunFolder:
         self.path.mkdir(parents=True, exist_ok=True)
         _write_json(self.config_file, {"config": config.to_json(), "versions": package_versions()})
 
+    def set_steps(self, steps: int) -> None:
+        """Rewrites ``config.json`` with ``steps``, the env steps the run trains in all."""
+        record = json.loads(self.config_file.read_text())
+        record["config"]["steps"] = steps
+        _write_json(self.config_file, record)
+
     def read_config(self) -> TrainConfig:
         """The run's config; ``RunError`` if it is missing or unreadable."""
         if not self.config_file.is_file():

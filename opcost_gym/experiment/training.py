@@ -58,14 +58,22 @@ def load_model(run: Path | RunFolder, device: str = "cpu"):
         raise RunError(f"{path} is corrupted: {error}") from error
 
 
-def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_bar: bool = True):
+def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_bar: bool = True,
+          until: int | None = None):
     """Trains ``config`` into the run folder ``out``, or with ``resume`` continues the run there from
-    its last checkpoint (``config`` is then read from the folder). Returns the trained model."""
+    its last checkpoint (``config`` is then read from the folder; ``until`` changes the env steps it
+    trains in all, recorded in its ``config.json``). Returns the trained model."""
     run = RunFolder(out)
     source = None  # the solved run a fork starts from
     if resume:
         config = run.read_config()
         state = run.read_state()
+        if until is not None:
+            if until < state["num_timesteps"]:
+                raise RunError(f"until must be at least the {state['num_timesteps']} steps {run} has trained, "
+                               f"actual value: {until}")
+            run.set_steps(until)
+            config = run.read_config()
     else:
         if config.fork_from is not None:
             source = _fork_source(config)
@@ -123,7 +131,8 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
 
 def _fork_source(config: TrainConfig):
     """The model a fork starts from; ``RunError`` unless it is a finished ``lam = 0`` run of the same env
-    and architecture whose ``eval.json`` shows it solved (success at least ``bonus_after``, or 0.8)."""
+    and architecture whose ``eval.json`` shows it solved: success at least ``bonus_after`` (or 0.8),
+    or with ``bonus_metric="return"`` (envs without a success flag) a return of at least ``bonus_after``."""
     source = RunFolder(config.fork_from)
     source_config = source.read_config()
     if not source.model_file.is_file():
@@ -134,10 +143,15 @@ def _fork_source(config: TrainConfig):
     differing = [name for name in same if getattr(source_config, name) != getattr(config, name)]
     if differing:
         raise RunError(f"cannot fork {source}: its {', '.join(differing)} differ from this run's")
-    success = source.read_eval().get("success", {}).get("mean")
-    threshold = 0.8 if config.bonus_after is None else config.bonus_after
-    if success is None or success < threshold:
-        raise RunError(f"cannot fork {source}: it is not solved (success {success} in its eval.json, below {threshold})")
+    if config.bonus_metric == "success":
+        metric, threshold = "success", 0.8 if config.bonus_after is None else config.bonus_after
+    elif config.bonus_after is None:
+        raise RunError(f"cannot fork {source} on the return: give --bonus-after, the evaluation return that counts as solved")
+    else:
+        metric, threshold = "return_ext", config.bonus_after
+    value = source.read_eval().get(metric, {}).get("mean")
+    if value is None or value < threshold:
+        raise RunError(f"cannot fork {source}: it is not solved ({metric} {value} in its eval.json, below {threshold})")
     return load_model(source)
 
 
