@@ -7,7 +7,8 @@
 #   ENV_ID=OpCost-MiniGrid-MultiRoom-N4-S5-v0 BASES=benchmarks/results/multiroom_seeds/n4s5_base_450k \
 #   OUT=benchmarks/results/multiroom_seeds/n4s5_forks SEED_LIST="0 1 2" STEPS=100000 \
 #   bash benchmarks/reproduce/objective_seeds.sh charge_target0.5 charge_target0.7
-# EXTRA adds flags to every fork (e.g. the base's recipe: "--no-hold-gate --prediction-coef 0").
+# EXTRA adds flags to every fork (e.g. the base's recipe: "--no-hold-gate --prediction-coef 0"), and
+# EPISODES sets the evaluation episodes (100).
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 BASES=${BASES:-benchmarks/results/dynamic_obstacles_seeds/base_held_predloss}
@@ -16,6 +17,7 @@ ENV_ID=${ENV_ID:-OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0}
 SEED_LIST=${SEED_LIST:-"0 1 2 3 4"}
 STEPS=${STEPS:-50000}
 EXTRA=${EXTRA:-}
+EPISODES=${EPISODES:-100}
 declare -A FORMS=(
   [bonus_lam0.015]="--cost-form bonus --lam 0.015"
   [bonus_lam0.02]="--cost-form bonus --lam 0.02"
@@ -45,9 +47,9 @@ run_one() {
   rm -rf "$run"
   OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/lam0_seed$seed" --seed "$seed" --steps "$STEPS" \
     --n-envs 16 ${FORMS[$name]} $EXTRA --out "$run" > /dev/null 2> "/tmp/fork_${name}_$seed.err" || { tail -1 "/tmp/fork_${name}_$seed.err"; return 0; }
-  .venv/bin/opcost eval "$run" --episodes 100
+  .venv/bin/opcost eval "$run" --episodes "$EPISODES"
 }
 export -f run_one
-export OUT BASES ENV_ID STEPS EXTRA
+export OUT BASES ENV_ID STEPS EXTRA EPISODES
 export FORMS_DUMP="$(declare -p FORMS)"
 jobs_list | xargs -P 2 -L 1 bash -c 'eval "$FORMS_DUMP"; run_one $0 $1'

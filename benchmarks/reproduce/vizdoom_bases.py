@@ -1,0 +1,95 @@
+"""ViZDoom defend_the_center at lam = 0 on seeds: learning curves and evaluations of the base agents.
+
+Each seed trains ``OpCost-Vizdoom-DefendCenter-v1`` (the gate held at observe, 8 envs, ``n_steps``
+128, batch 256, learning rate 2.5e-4; ``results/vizdoom_seeds/base/lam0_seed<S>``). The figure shows
+the rolling mean over 100 episodes of the return plus one against env steps and frames (4 a step):
+the kills of an episode where it ends in the agent's death, as every episode here does once it
+lasts less than the game's 2100 tics. ``--snapshot`` copies each seed's latest checkpoint into
+``results/vizdoom_seeds/snapshots/lam0_seed<S>_at<N>k`` and evaluates it on 20 episodes, counting
+kills (the positive rewards) from its traces, so the snapshot re-evaluates with ``opcost eval``.
+
+    python benchmarks/reproduce/vizdoom_bases.py [--snapshot]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from opcost_gym.experiment import RunFolder, evaluate, read_traces  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "vizdoom_seeds"
+FRAME_SKIP = 4
+
+
+def curve(run: Path) -> tuple[list[float], list[float]]:
+    rows = []
+    for path in sorted(run.glob("progress*.csv")):
+        with open(path, newline="") as file:
+            rows += [row for row in csv.DictReader(file) if row.get("rollout/ep_rew_mean")]
+    rows.sort(key=lambda row: float(row["time/total_timesteps"]))
+    return ([float(row["time/total_timesteps"]) for row in rows], [float(row["rollout/ep_rew_mean"]) + 1 for row in rows])
+
+
+def kills(run: Path) -> list[float]:
+    per_episode: dict[int, float] = defaultdict(float)
+    for row in read_traces(run):
+        per_episode[row["episode"]] += max(row["reward_ext"], 0.0)
+    return [per_episode[episode] for episode in sorted(per_episode)]
+
+
+def snapshot(run: Path) -> Path:
+    folder = RunFolder(run)
+    steps = json.loads(folder.state_file.read_text())["num_timesteps"]
+    out = RESULTS / "snapshots" / f"{run.name}_at{steps // 1000}k"
+    if not (out / "eval.json").is_file():
+        out.mkdir(parents=True, exist_ok=True)
+        shutil.copy(folder.config_file, out / "config.json")
+        shutil.copy(folder.checkpoint_model_file, out / "model.zip")
+        evaluate(out, episodes=20, seed=10_000)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--snapshot", action="store_true", help="evaluate each seed's latest checkpoint")
+    args = parser.parse_args()
+    runs = sorted(path.parent for path in (RESULTS / "base").glob("lam0_seed*/config.json"))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for run in runs:
+        steps, values = curve(run)
+        for ax, scale in zip(axes, (1, FRAME_SKIP)):
+            ax.plot([s * scale for s in steps], values, label=run.name)
+    for ax, label in zip(axes, ("env steps", "frames")):
+        ax.set_xlabel(label)
+        ax.set_ylabel("kills an episode (return + 1, rolling mean of 100)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("ViZDoom defend_the_center, lam = 0, the gate held at observe", fontsize=10)
+    fig.tight_layout()
+    figure = RESULTS / "base_learning_curves.png"
+    fig.savefig(figure, dpi=100)
+    print(f"wrote {figure}")
+    print("| seed | env steps trained | last rolling return + 1 |" + (" snapshot | kills an episode (20 episodes) |" if args.snapshot else ""))
+    print("|---|---|---|" + ("---|---|" if args.snapshot else ""))
+    for run in runs:
+        steps, values = curve(run)
+        cells = [run.name, f"{steps[-1] / 1000:.0f}k", f"{values[-1]:.2f}"]
+        if args.snapshot:
+            out = snapshot(run)
+            episode_kills = kills(out)
+            cells += [out.name, f"{sum(episode_kills) / len(episode_kills):.2f} ({min(episode_kills):.0f} to {max(episode_kills):.0f})"]
+        print("| " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
