@@ -4,19 +4,16 @@ Each seed trains ``OpCost-Vizdoom-DefendCenter-v1`` (the gate held at observe, 8
 128, batch 256, learning rate 2.5e-4; ``results/vizdoom_seeds/base/lam0_seed<S>``). The figure shows
 the rolling mean over 100 episodes of the return plus one against env steps and frames (4 a step):
 the kills of an episode where it ends in the agent's death, as every episode here does once it
-lasts less than the game's 2100 tics. ``--snapshot`` copies each seed's latest checkpoint into
-``results/vizdoom_seeds/snapshots/lam0_seed<S>_at<N>k`` and evaluates it on 20 episodes, counting
-kills (the positive rewards) from its traces, so the snapshot re-evaluates with ``opcost eval``.
+lasts less than the game's 2100 tics. The table adds, for each evaluated seed, the kills an episode
+(its positive rewards) over the evaluation's episodes, from its traces.
 
-    python benchmarks/reproduce/vizdoom_bases.py [--snapshot]
+    python benchmarks/reproduce/vizdoom_bases.py
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import json
-import shutil
 from collections import defaultdict
 from pathlib import Path
 
@@ -25,7 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from opcost_gym.experiment import RunFolder, evaluate, read_traces  # noqa: E402
+from opcost_gym.experiment import RunFolder, read_traces  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "vizdoom_seeds"
 FRAME_SKIP = 4
@@ -47,22 +44,8 @@ def kills(run: Path) -> list[float]:
     return [per_episode[episode] for episode in sorted(per_episode)]
 
 
-def snapshot(run: Path) -> Path:
-    folder = RunFolder(run)
-    steps = json.loads(folder.state_file.read_text())["num_timesteps"]
-    out = RESULTS / "snapshots" / f"{run.name}_at{steps // 1000}k"
-    if not (out / "eval.json").is_file():
-        out.mkdir(parents=True, exist_ok=True)
-        shutil.copy(folder.config_file, out / "config.json")
-        shutil.copy(folder.checkpoint_model_file, out / "model.zip")
-        evaluate(out, episodes=20, seed=10_000)
-    return out
-
-
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--snapshot", action="store_true", help="evaluate each seed's latest checkpoint")
-    args = parser.parse_args()
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     runs = sorted(path.parent for path in (RESULTS / "base").glob("lam0_seed*/config.json"))
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for run in runs:
@@ -79,15 +62,19 @@ def main() -> None:
     figure = RESULTS / "base_learning_curves.png"
     fig.savefig(figure, dpi=100)
     print(f"wrote {figure}")
-    print("| seed | env steps trained | last rolling return + 1 |" + (" snapshot | kills an episode (20 episodes) |" if args.snapshot else ""))
-    print("|---|---|---|" + ("---|---|" if args.snapshot else ""))
+    print("| seed | env steps | frames | last rolling return + 1 | evaluation: episodes, kills an episode (range) | train min |")
+    print("|---|---|---|---|---|---|")
     for run in runs:
         steps, values = curve(run)
-        cells = [run.name, f"{steps[-1] / 1000:.0f}k", f"{values[-1]:.2f}"]
-        if args.snapshot:
-            out = snapshot(run)
-            episode_kills = kills(out)
-            cells += [out.name, f"{sum(episode_kills) / len(episode_kills):.2f} ({min(episode_kills):.0f} to {max(episode_kills):.0f})"]
+        folder = RunFolder(run)
+        cells = [run.name, f"{steps[-1] / 1000:.0f}k", f"{steps[-1] * FRAME_SKIP / 1e6:.2f}M", f"{values[-1]:.2f}"]
+        if folder.traces_file.is_file():
+            episode_kills = kills(run)
+            cells.append(f"{len(episode_kills)}, {sum(episode_kills) / len(episode_kills):.2f} "
+                         f"({min(episode_kills):.0f} to {max(episode_kills):.0f})")
+        else:
+            cells.append("not evaluated")
+        cells.append(f"{folder.read_summary()['train_seconds'] / 60:.0f}" if folder.summary_file.is_file() else "")
         print("| " + " | ".join(cells) + " |")
 
 
