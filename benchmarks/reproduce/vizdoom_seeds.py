@@ -1,13 +1,16 @@
-"""ViZDoom defend_the_center at lam = 0 on seeds: learning curves and evaluations of the base agents.
+"""ViZDoom defend_the_center on seeds: the lam = 0 base agents (learning curves, kills), and the
+trade-offs forked from them against the random gate at the same rate.
 
 Each seed trains ``OpCost-Vizdoom-DefendCenter-v1`` (the gate held at observe, 8 envs, ``n_steps``
 128, batch 256, learning rate 2.5e-4; ``results/vizdoom_seeds/base/lam0_seed<S>``). The figure shows
 the rolling mean over 100 episodes of the return plus one against env steps and frames (4 a step):
 the kills of an episode where it ends in the agent's death, as every episode here does once it
 lasts less than the game's 2100 tics. The table adds, for each evaluated seed, the kills an episode
-(its positive rewards) over the evaluation's episodes, from its traces.
+(its positive rewards) over the evaluation's episodes, from its traces. The forks
+(``results/vizdoom_seeds/forks/<objective>/seed<S>``) are tabulated by their kills as a share of
+their seed's base, and their prediction rate, over seeds.
 
-    python benchmarks/reproduce/vizdoom_bases.py
+    python benchmarks/reproduce/vizdoom_seeds.py
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from opcost_gym.experiment import RunFolder, read_traces  # noqa: E402
+from opcost_gym.experiment.seeds import over_seeds  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "vizdoom_seeds"
 FRAME_SKIP = 4
@@ -42,6 +46,41 @@ def kills(run: Path) -> list[float]:
     for row in read_traces(run):
         per_episode[row["episode"]] += max(row["reward_ext"], 0.0)
     return [per_episode[episode] for episode in sorted(per_episode)]
+
+
+def mean_kills(run: Path) -> float:
+    episode_kills = kills(run)
+    return sum(episode_kills) / len(episode_kills)
+
+
+def stats(values: list[float]) -> str:
+    """``mean [95% CI] · lowest`` over seeds."""
+    s = over_seeds(values)
+    interval = "n/a" if s["low"] is None else f"{s['low']:.2f}, {s['high']:.2f}"
+    return f"{s['mean']:.2f} [{interval}] · {s['min']:.2f}"
+
+
+def fork_table() -> list[str]:
+    base = {RunFolder(run).read_config().seed: mean_kills(run)
+            for run in sorted((RESULTS / "base").glob("lam0_seed*")) if RunFolder(run).traces_file.is_file()}
+    lines = ["| objective | seeds | kills, share of the base's: mean [95% CI] · lowest | prediction rate: the same | "
+             "per seed (kills @ prediction, base kills) | final λ, per seed |", "|---|---|---|---|---|---|"]
+    for group in sorted(path for path in (RESULTS / "forks").glob("*") if path.is_dir()):
+        runs = [run for run in sorted(group.glob("seed*")) if RunFolder(run).traces_file.is_file()]
+        if not runs:
+            continue
+        seeds = [RunFolder(run).read_config().seed for run in runs]
+        fork_kills = [mean_kills(run) for run in runs]
+        shares = [k / base[seed] for k, seed in zip(fork_kills, seeds)]
+        rates = [RunFolder(run).read_eval()["prediction_rate"]["mean"] for run in runs]
+        lams = []
+        for run in runs:
+            with open(run / "progress.csv", newline="") as file:
+                lams.append([row["opcost/lam"] for row in csv.DictReader(file) if row.get("opcost/lam")][-1])
+        per_seed = ", ".join(f"{seed}: {k:.2f} @ {r:.2f} ({base[seed]:.2f})" for seed, k, r in zip(seeds, fork_kills, rates))
+        lines.append(f"| {group.name} | {len(runs)} | {stats(shares)} | {stats(rates)} | {per_seed} | "
+                     f"{', '.join(f'{float(lam):.3f}' for lam in lams)} |")
+    return lines
 
 
 def main() -> None:
@@ -76,6 +115,8 @@ def main() -> None:
             cells.append("not evaluated")
         cells.append(f"{folder.read_summary()['train_seconds'] / 60:.0f}" if folder.summary_file.is_file() else "")
         print("| " + " | ".join(cells) + " |")
+    print()
+    print("\n".join(fork_table()))
 
 
 if __name__ == "__main__":
