@@ -8,7 +8,7 @@ import pytest
 
 from opcost_gym.experiment import RunError
 from opcost_gym.experiment.plots import frontier, frontier_points, performance_profile
-from opcost_gym.experiment.seeds import over_seeds
+from opcost_gym.experiment.seeds import interval_text, over_seeds
 from tests.test_cli import png_size
 
 
@@ -34,6 +34,9 @@ def test_over_seeds_of_equal_values_and_of_one_seed():
     assert (equal["low"], equal["mean"], equal["high"], equal["iqm"]) == (0.5, 0.5, 0.5, 0.5)
     one = over_seeds([0.7])
     assert one["seeds"] == 1 and one["low"] is None and one["high"] is None and one["mean"] == 0.7
+    assert interval_text(one) == "n/a"
+    assert interval_text({"low": 0.25, "high": 0.5}) == "0.25, 0.50"
+    assert interval_text({"low": -0.125, "high": 0.5}, "+.3f") == "-0.125, +0.500"
 
 
 @pytest.mark.parametrize("values", [[], [0.5, float("nan")]])

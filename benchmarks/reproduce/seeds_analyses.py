@@ -21,8 +21,8 @@ import numpy as np
 
 from dynamic_obstacles import obstacle_analysis
 from multiroom import door_analysis
-from opcost_gym.experiment import RunFolder, evaluate, read_traces
-from opcost_gym.experiment.seeds import over_seeds
+from opcost_gym.experiment import RunFolder, evaluate
+from opcost_gym.experiment.seeds import interval_text, over_seeds
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 DO_FORKS = RESULTS / "dynamic_obstacles_seeds" / "forks_predloss"
@@ -48,45 +48,52 @@ def cell(values: list[float | None]) -> str:
     if not known:
         return "n/a"
     stats = over_seeds(known)
-    interval = "n/a" if stats["low"] is None else f"{stats['low']:+.2f}, {stats['high']:+.2f}"
-    return f"{stats['mean']:+.2f} [{interval}]"
+    return f"{stats['mean']:+.2f} [{interval_text(stats, '+.2f')}]"
 
 
 def rates(runs: list[Path]) -> str:
-    episode = [RunFolder(run).read_eval()["prediction_rate"]["mean"] for run in runs]
-    steps = [1 - np.mean([row["observed"] for row in read_traces(run)]) for run in runs]
-    return f"{np.mean(episode):.2f} / {np.mean(steps):.2f}"
+    reports = [RunFolder(run).read_eval() for run in runs]
+    episode = np.mean([report["prediction_rate"]["mean"] for report in reports])
+    steps = np.mean([report["prediction_rate_by_steps"] for report in reports])
+    return f"{episode:.2f} / {steps:.2f}"
+
+
+def print_table(first: str, columns: list[str], groups: list[Path], analyse, cells) -> None:
+    """A row per group with evaluated seeds: its name, seeds, both prediction rates, then ``cells`` of
+    the seeds' ``analyse`` results."""
+    header = [first, "seeds", "prediction rate: episode mean / step mean", *columns]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for group in groups:
+        runs = evaluated_runs(group)
+        if runs:
+            print("| " + " | ".join([group.name, str(len(runs)), rates(runs), *cells([analyse(run) for run in runs])]) + " |")
+
+
+def obstacle_cells(analyses: list[dict]) -> list[str]:
+    decided = [a["decided_in"]["pearson_distance_vs_predict"] for a in analyses]
+    perceived = [a["perceived"]["pearson_distance_vs_predict"] for a in analyses]
+    per_seed = ", ".join(f"{d:+.2f} / {p:+.2f}" for d, p in zip(decided, perceived) if d is not None)
+    return [cell(decided), cell(perceived), per_seed]
+
+
+def door_cells(analyses: list[dict]) -> list[str]:
+    columns = []
+    for when in ("decided_in", "perceived"):
+        doors = [a[when]["observe_rate_at_or_next_to_doors"] for a in analyses]
+        rooms = [a[when]["observe_rate_inside_rooms"] for a in analyses]
+        columns.append(f"{np.mean(doors):.2f} / {np.mean(rooms):.2f} (per seed: "
+                       + ", ".join(f"{d:.2f} / {r:.2f}" for d, r in zip(doors, rooms)) + ")")
+    return columns
 
 
 def main() -> None:
-    print("| Dynamic-Obstacles fork | seeds | prediction rate: episode mean / step mean | Pearson r, distance vs predicting: "
-          "state decided in, mean [95% CI] | the same: state perceived | per seed (decided in / perceived) |")
-    print("|---|---|---|---|---|---|")
-    for group in GROUPS:
-        runs = evaluated_runs(group)
-        if not runs:
-            continue
-        analyses = [obstacle_analysis(run) for run in runs]
-        decided = [a["decided_in"]["pearson_distance_vs_predict"] for a in analyses]
-        perceived = [a["perceived"]["pearson_distance_vs_predict"] for a in analyses]
-        per_seed = ", ".join(f"{d:+.2f} / {p:+.2f}" for d, p in zip(decided, perceived) if d is not None)
-        print(f"| {group.name} | {len(runs)} | {rates(runs)} | {cell(decided)} | {cell(perceived)} | {per_seed} |")
+    print_table("Dynamic-Obstacles fork", ["Pearson r, distance vs predicting: state decided in, mean [95% CI]",
+                                           "the same: state perceived", "per seed (decided in / perceived)"],
+                GROUPS, obstacle_analysis, obstacle_cells)
     print()
-    print("| MultiRoom N4-S5 fork | seeds | prediction rate: episode mean / step mean | observe rate at or next to a door "
-          "/ inside rooms: state decided in | the same: state perceived |")
-    print("|---|---|---|---|---|")
-    for group in DOOR_GROUPS:
-        runs = evaluated_runs(group)
-        if not runs:
-            continue
-        analyses = [door_analysis(run) for run in runs]
-        columns = []
-        for when in ("decided_in", "perceived"):
-            doors = [a[when]["observe_rate_at_or_next_to_doors"] for a in analyses]
-            rooms = [a[when]["observe_rate_inside_rooms"] for a in analyses]
-            columns.append(f"{np.mean(doors):.2f} / {np.mean(rooms):.2f} (per seed: "
-                           + ", ".join(f"{d:.2f} / {r:.2f}" for d, r in zip(doors, rooms)) + ")")
-        print(f"| {group.name} | {len(runs)} | {rates(runs)} | {columns[0]} | {columns[1]} |")
+    print_table("MultiRoom N4-S5 fork", ["observe rate at or next to a door / inside rooms: state decided in",
+                                         "the same: state perceived"], DOOR_GROUPS, door_analysis, door_cells)
 
 
 if __name__ == "__main__":

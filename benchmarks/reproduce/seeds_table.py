@@ -21,7 +21,7 @@ import numpy as np
 
 from opcost_gym.experiment import RunError, RunFolder, learning_curves
 from opcost_gym.experiment.plots import frontier, performance_profile
-from opcost_gym.experiment.seeds import over_seeds
+from opcost_gym.experiment.seeds import interval_text, over_seeds
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 SEEDS = RESULTS / "dynamic_obstacles_seeds"
@@ -66,8 +66,7 @@ def seed_rows(group: Path) -> list[dict]:
 def seed_stats(values: list[float]) -> str:
     """``mean [low, high] · IQM · worst to best`` over seeds."""
     stats = over_seeds(values)
-    interval = "n/a" if stats["low"] is None else f"{stats['low']:.2f}, {stats['high']:.2f}"
-    return f"{stats['mean']:.2f} [{interval}] · {stats['iqm']:.2f} · {stats['min']:.2f} to {stats['max']:.2f}"
+    return f"{stats['mean']:.2f} [{interval_text(stats)}] · {stats['iqm']:.2f} · {stats['min']:.2f} to {stats['max']:.2f}"
 
 
 def base_table(groups: dict[str, Path]) -> list[str]:

@@ -26,7 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from opcost_gym.experiment import RunFolder, read_traces  # noqa: E402
-from opcost_gym.experiment.seeds import over_seeds  # noqa: E402
+from opcost_gym.experiment.seeds import interval_text, over_seeds  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "vizdoom_seeds"
 FRAME_SKIP = 4
@@ -56,8 +56,7 @@ def mean_kills(run: Path) -> float:
 def stats(values: list[float]) -> str:
     """``mean [95% CI] · lowest`` over seeds."""
     s = over_seeds(values)
-    interval = "n/a" if s["low"] is None else f"{s['low']:.2f}, {s['high']:.2f}"
-    return f"{s['mean']:.2f} [{interval}] · {s['min']:.2f}"
+    return f"{s['mean']:.2f} [{interval_text(s)}] · {s['min']:.2f}"
 
 
 def fork_table() -> list[str]:

@@ -210,7 +210,7 @@ def frontier_points(methods: dict[str, list[list[Path]]], metric: str = "success
     """For each method, a point per setting in order of prediction rate: ``over_seeds`` of the seeds'
     prediction rates and of their ``metric``. ``methods`` maps a method's name to its settings, each
     the run folders of its seeds."""
-    if not methods or not all(methods.values()) or not all(all(setting) for setting in methods.values()):
+    if not methods or any(not settings or not all(settings) for settings in methods.values()):
         raise ValueError("methods must map each name to settings, each a non-empty list of seed runs")
     return {name: sorted(((over_seeds(_seed_means(runs, "prediction_rate")), over_seeds(_seed_means(runs, metric)))
                           for runs in settings), key=lambda point: point[0]["mean"])

@@ -2,6 +2,7 @@
 
 * ``over_seeds``: one metric's mean with a 95% bootstrap interval over seeds, its interquartile
   mean, and the lowest and highest seed.
+* ``interval_text``: that interval as table text, "n/a" for one seed.
 * ``seeded_bootstrap``: seeds rliable's resampling, which draws from numpy's global generator
   whatever ``random_state`` it is given, and puts that generator back after.
 """
@@ -13,7 +14,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-__all__ = ["over_seeds", "seeded_bootstrap", "BOOTSTRAP_REPS"]
+__all__ = ["over_seeds", "interval_text", "seeded_bootstrap", "BOOTSTRAP_REPS"]
 
 BOOTSTRAP_REPS = 2000
 
@@ -49,3 +50,10 @@ def over_seeds(values: Sequence[float], reps: int = BOOTSTRAP_REPS, seed: int = 
                 {"runs": scores}, lambda x: np.array([metrics.aggregate_mean(x)]), reps=reps)
         stats["low"], stats["high"] = (float(bound) for bound in intervals["runs"][:, 0])
     return stats
+
+
+def interval_text(stats: dict[str, float | int | None], spec: str = ".2f") -> str:
+    """``"low, high"`` of ``over_seeds``'s interval, each formatted with ``spec``; ``"n/a"`` for one seed."""
+    if stats["low"] is None:
+        return "n/a"
+    return f"{stats['low']:{spec}}, {stats['high']:{spec}}"

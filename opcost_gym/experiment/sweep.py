@@ -25,7 +25,7 @@ from tqdm import tqdm
 from opcost_gym.experiment.config import TrainConfig
 from opcost_gym.experiment.evaluation import evaluate
 from opcost_gym.experiment.run_folder import RunError, RunFolder
-from opcost_gym.experiment.seeds import over_seeds
+from opcost_gym.experiment.seeds import interval_text, over_seeds
 from opcost_gym.experiment.training import train, use_threads
 
 __all__ = ["sweep", "run_jobs", "aggregate", "BACKENDS", "run_name", "SweepError"]
@@ -97,8 +97,7 @@ def _write_tables(rows: list[dict[str, Any]], out: Path) -> None:
     for row in rows:
         cells = [f"{row['lam']:g}", str(row["seeds"]), str(row["episodes"])]
         for column in (c for c in _COLUMNS if f"{c}_mean" in fields):
-            low, high = row[f"{column}_low"], row[f"{column}_high"]
-            interval = "n/a" if low is None else f"{low:.3f}, {high:.3f}"
+            interval = interval_text({"low": row[f"{column}_low"], "high": row[f"{column}_high"]}, ".3f")
             cells.append(f"{row[f'{column}_mean']:.3f} [{interval}]")
         lines.append("| " + " | ".join(cells) + " |")
     (out / "sweep.md").write_text("\n".join(lines) + "\n")
