@@ -718,3 +718,19 @@ def saturated_game_variable_units(env_id: str) -> float:
 def test_the_scaled_game_variables_leave_the_encoders_units_unsaturated():
     assert saturated_game_variable_units("OpCost-Vizdoom-DefendCenter-v0") > 0.5  # raw ammo 26 and health 100
     assert saturated_game_variable_units("OpCost-Vizdoom-DefendCenter-v1") < 0.05
+
+
+@pytest.mark.parametrize("kwargs, first_kernel, features", [
+    ({}, (8, 8), 64 * 4 * 6),                                 # 60x80x3: the Nature CNN
+    ({"grey": True, "downscale": 4}, (4, 4), 32 * 4 * 7),     # 30x40x1: too small for it
+])
+def test_the_pixel_encoder_fits_the_screen(kwargs, first_kernel, features):
+    env = gym.make("OpCost-Vizdoom-DefendCenter-v1", **kwargs)
+    policy = OpCostPolicy(env.observation_space, env.action_space, lambda _: 1e-3)
+    screen = policy.encoder.encoders["screen"]
+    assert screen.cnn[0].kernel_size == first_kernel
+    assert screen.cnn[0].in_channels == env.observation_space["screen"].shape[2]
+    obs, _ = env.reset(seed=0)
+    with th.no_grad():
+        assert screen(th.as_tensor(obs["screen"][None])).shape == (1, features)
+    env.close()

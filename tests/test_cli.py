@@ -148,6 +148,22 @@ def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
     assert result.exit_code == 2 and "finished training" in result.output
 
 
+def test_envs_in_subprocesses_train_the_same_model_and_resume_with_new_envs(tmp_path, monkeypatch):
+    invoke("train", ENV, "--steps", 64, *TINY, "--out", tmp_path / "in_process")
+    result = invoke("train", ENV, "--steps", 64, *TINY, "--subprocess-envs", "--out", tmp_path / "subprocesses")
+    assert result.exit_code == 0, result.output
+    same, other = (OpCostPPO.load(tmp_path / name / "model.zip").policy.state_dict() for name in ("in_process", "subprocesses"))
+    assert all(th.equal(same[key], other[key]) for key in same)
+
+    run = tmp_path / "killed"
+    with monkeypatch.context() as patch:
+        kill_at_update(patch, 2)
+        invoke("train", ENV, "--steps", 96, "--checkpoint-every", 32, *TINY, "--subprocess-envs", "--out", run)
+    result = invoke("train", "--resume", run)
+    assert result.exit_code == 0, result.output
+    assert OpCostPPO.load(run / "model.zip").num_timesteps == 96
+
+
 def test_resume_until_trains_a_killed_run_to_another_step_count(tmp_path, monkeypatch):
     run = tmp_path / "killed"
     with monkeypatch.context() as patch:

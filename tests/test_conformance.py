@@ -15,6 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 import opcost_gym
 from opcost_gym import CategoricalTicks, OpCostWrapper, Pathway
 from opcost_gym.envs.vizdoom import DownscaleScreen, ScaleGameVariables
+from opcost_gym.experiment.traces import monsters_on_screen
 from tests.envs import SPACE_CASES, SpaceEnv
 
 REGISTERED_IDS = sorted(
@@ -167,6 +168,17 @@ def test_downscale_screen_is_the_floor_of_each_blocks_mean(factor):
     np.testing.assert_array_equal(env.last_screen, small)
 
 
+@pytest.mark.parametrize("factor", [1, 2])
+def test_grey_downscale_screen_is_the_floor_of_each_blocks_mean_over_the_colours(factor):
+    space = spaces.Box(0, 255, (8, 12, 3), np.uint8)
+    env = DownscaleScreen(SpaceEnv(spaces.Dict({"screen": space}), spaces.Discrete(2)), factor=factor, grey=True)
+    screen = np.random.default_rng(factor).integers(0, 256, space.shape, dtype=np.uint8)
+    means = screen.reshape(8 // factor, factor, 12 // factor, factor, 3).mean(axis=(1, 3, 4))
+    small = env.observation({"screen": screen})["screen"]
+    assert env.observation_space["screen"].shape == (8 // factor, 12 // factor, 1) == small.shape
+    np.testing.assert_array_equal(small[..., 0], np.floor(means))
+
+
 def test_scale_game_variables_divides_by_the_full_values_and_checks_them():
     inner = SpaceEnv(spaces.Dict({"gamevariables": spaces.Box(-np.inf, np.inf, (2,), np.float32)}), spaces.Discrete(2))
     env = ScaleGameVariables(inner, (26.0, 100.0))
@@ -224,3 +236,27 @@ def test_stock_sb3_policies_train_on_every_registered_id(env_id, algo, policy):
     model.learn(256)  # four rollouts and updates
     assert model.num_timesteps == 256
     assert any(not th.equal(a, b.detach()) for a, b in zip(before, model.policy.parameters()))
+
+
+def test_the_labels_buffer_leaves_the_observation_alone_and_shows_the_monsters_on_screen():
+    plain = opcost_gym.make("OpCost-Vizdoom-DefendCenter-v1")
+    labelled = opcost_gym.make("OpCost-Vizdoom-DefendCenter-v1", labels=True)
+    assert labelled.observation_space == plain.observation_space
+    seen = []
+    for env in (plain, labelled):
+        env.reset(seed=3)
+    for step in range(60):
+        action = (step % 2, step % 4)
+        observations = [env.step(action)[0] for env in (plain, labelled)]
+        np.testing.assert_array_equal(observations[0]["screen"], observations[1]["screen"])
+        facts = monsters_on_screen(labelled.unwrapped)
+        labels = [label for label in labelled.unwrapped.state.labels if label.object_name != "DoomPlayer"]
+        assert facts["monsters_in_view"] == len(labels)
+        if labels:
+            assert facts["monster_distance"] > 0 and facts["monster_height"] == max(label.height for label in labels)
+        else:
+            assert facts["monster_distance"] is None and facts["monster_height"] is None
+        seen.append(facts["monsters_in_view"])
+    assert max(seen) > 0
+    for env in (plain, labelled):
+        env.close()

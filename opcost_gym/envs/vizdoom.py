@@ -1,6 +1,7 @@
 """The ViZDoom preset of the paper (section 3.3).
 
-* ``DownscaleScreen``: averages blocks of the screen so a CPU encoder can read it.
+* ``DownscaleScreen``: averages blocks of the screen (and, for grey, its colours) so a CPU encoder
+  can read it.
 * ``ScaleGameVariables``: divides each game variable by its full value.
 * ``defend_center``: the entry point of ``OpCost-Vizdoom-DefendCenter-v0`` and ``-v1``.
 """
@@ -19,17 +20,20 @@ DEFEND_CENTER_FULL = (26.0, 100.0)  # defend_the_center's starting ammo and heal
 
 
 class DownscaleScreen(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """Shrinks the ``screen`` of a ViZDoom observation by averaging ``factor`` x ``factor`` blocks.
+    """Shrinks the ``screen`` of a ViZDoom observation by averaging ``factor`` x ``factor`` blocks,
+    and with ``grey`` their colour channels too (one channel, the mean of red, green and blue).
     ``last_screen`` keeps the latest one, whether or not a pathway delivers it to the agent."""
 
-    def __init__(self, env: gym.Env, factor: int = 2):
-        gym.utils.RecordConstructorArgs.__init__(self, factor=factor)
+    def __init__(self, env: gym.Env, factor: int = 2, grey: bool = False):
+        gym.utils.RecordConstructorArgs.__init__(self, factor=factor, grey=grey)
         gym.ObservationWrapper.__init__(self, env)
         height, width, channels = env.observation_space["screen"].shape
         if factor < 1 or height % factor or width % factor:
             raise ValueError(f"factor must be >= 1 and divide the screen size {height}x{width}, actual value: {factor}")
         self.factor = factor
-        self.last_screen = np.zeros(self.observation_space["screen"].shape, np.uint8)
+        self.grey = grey
+        channels = 1 if grey else channels
+        self.last_screen = np.zeros((height // factor, width // factor, channels), np.uint8)
         self.observation_space = spaces.Dict(
             {
                 **env.observation_space.spaces,
@@ -45,7 +49,10 @@ class DownscaleScreen(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         # the block sums in uint32, one slice at a time: six times faster than a float mean, and the same
         # integers (the floor of the mean)
         total = sum(blocks[:, i, :, j].astype(np.uint32) for i in range(f) for j in range(f))
-        self.last_screen = (total // (f * f)).astype(np.uint8)
+        count = f * f
+        if self.grey:
+            total, count = total.sum(axis=2, keepdims=True), count * c
+        self.last_screen = (total // count).astype(np.uint8)
         return {**observation, "screen": self.last_screen.copy()}
 
 
@@ -66,12 +73,16 @@ class ScaleGameVariables(gym.ObservationWrapper, gym.utils.RecordConstructorArgs
 
 
 def defend_center(frame_skip: int = 4, render_mode: str | None = None, scale_game_variables: bool = False,
-                  **wrapper_kwargs) -> OpCostWrapper:
+                  grey: bool = False, downscale: int = 2, labels: bool = False, **wrapper_kwargs) -> OpCostWrapper:
     """ViZDoom defend_the_center (paper 3.3): the agent stands at the centre of a circular room and
     turns and shoots at monsters that come from the walls. +1 per kill, -1 for dying; ammunition is
     limited. Actions are ``Discrete(4)`` (0 presses no button). Observations are the screen, rendered
     at 160x120 and averaged down to 80x60 (``screen``: 60x80x3 uint8), and the game variables (ammo,
     health), raw, or with ``scale_game_variables`` divided by their starting values (26 and 100; ``-v1``).
+    With ``grey`` the screen is one grey channel (60x80x1), the mean of the colours; ``downscale``
+    sets the averaging factor (4: 30x40, which the policy encodes with a lighter CNN). With ``labels``
+    the game also fills its labels buffer (``env.unwrapped.state.labels``: what is on screen, where),
+    which evaluation traces read; the observation is the same.
     Each env step advances the game ``frame_skip`` tics (default 4). The other keywords go to
     ``OpCostWrapper``."""
     from vizdoom.gymnasium_wrapper.gymnasium_env_defns import VizdoomScenarioEnv
@@ -83,7 +94,9 @@ def defend_center(frame_skip: int = 4, render_mode: str | None = None, scale_gam
         render_mode=render_mode,
         screen_resolution="RES_160X120",
     )
-    env = DownscaleScreen(env, factor=2)
+    if labels:  # after the env read its buffers from the game, so the observation leaves them out
+        env.unwrapped.game.set_labels_buffer_enabled(True)
+    env = DownscaleScreen(env, factor=downscale, grey=grey)
     if scale_game_variables:
         env = ScaleGameVariables(env, DEFEND_CENTER_FULL)
     return OpCostWrapper(env, **wrapper_kwargs)

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from opcost_gym.experiment.run_folder import RunFolder, write_atomic
 from opcost_gym.sb3.callbacks import BonusSchedule, StopWhenSolved
@@ -45,7 +45,7 @@ class Checkpoint(BaseCallback):
         self.every = every
         self.state = state
         self.schedule = schedule
-        self.envs: DummyVecEnv | None = None
+        self.envs: VecEnv | None = None
         self.stop: StopWhenSolved | None = None
         self.last = 0
         self._started = time.perf_counter()
@@ -85,8 +85,11 @@ class Checkpoint(BaseCallback):
         return time.perf_counter() - self._started + self._previous_seconds
 
 
-def _env_states(envs: DummyVecEnv) -> list[dict[str, Any]] | None:
-    """Each ``Monitor``'s inner env, pickled, and its episode in progress; ``None`` if one does not pickle."""
+def _env_states(envs: VecEnv) -> list[dict[str, Any]] | None:
+    """Each ``Monitor``'s inner env, pickled, and its episode in progress; ``None`` if one does not
+    pickle or the envs live in worker processes."""
+    if not isinstance(envs, DummyVecEnv):
+        return None
     try:
         return [{"env": pickle.dumps(monitor.env), "rewards": list(monitor.rewards), "needs_reset": monitor.needs_reset}
                 for monitor in envs.envs]
@@ -108,7 +111,7 @@ def _unpickle_env(blob: bytes):
     return pickle.loads(blob)
 
 
-def restore(run: RunFolder, envs: DummyVecEnv, model) -> bool:
+def restore(run: RunFolder, envs: VecEnv, model) -> bool:
     """Puts the checkpoint's random generators back and, where it holds them, its env states into
     ``envs`` (``Monitor``-wrapped, as ``make_vec_env`` builds them) and the recurrent state of their
     episodes into ``model``. Returns whether the envs were restored: if so the model's last
@@ -117,7 +120,7 @@ def restore(run: RunFolder, envs: DummyVecEnv, model) -> bool:
     with open(run.resume_file, "rb") as file:
         saved = pickle.load(file)
     restored = False
-    if saved["envs"] is not None and len(saved["envs"]) == len(envs.envs):
+    if saved["envs"] is not None and isinstance(envs, DummyVecEnv) and len(saved["envs"]) == len(envs.envs):
         inner = [_unpickle_env(env_state["env"]) for env_state in saved["envs"]]
         if all(env is not None for env in inner):
             for monitor, env, env_state in zip(envs.envs, inner, saved["envs"]):

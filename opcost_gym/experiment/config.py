@@ -46,6 +46,10 @@ class TrainConfig:
     """Seed of the model and of the envs (env ``i`` gets ``seed + i``)."""
     n_envs: int = 8
     """Envs stepped in parallel."""
+    subprocess_envs: bool = False
+    """Step each env in a worker process of its own (SB3's ``SubprocVecEnv``), so envs and learner
+    share the cores; it pays where an env step costs more than the pipe to it (ViZDoom, not MiniGrid).
+    Such envs are made anew on ``--resume``."""
     lam: float = 0.0
     """Weight of the operation reward once the bonus is on."""
     bonus_after: float | None = None

@@ -21,7 +21,7 @@ import numpy as np
 
 from opcost_gym.experiment.config import make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
-from opcost_gym.experiment.traces import env_facts
+from opcost_gym.experiment.traces import env_facts, trace_env_kwargs
 from opcost_gym.experiment.training import load_model
 from opcost_gym.experiment.video import decision_frame, scene_and_view, write_video
 
@@ -94,7 +94,7 @@ def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool 
     config = run.read_config()
     model = load_model(run)
     model.set_random_seed(seed)
-    env = make_env(config, render_mode="rgb_array") if video else make_env(config)
+    env = make_env(config, **trace_env_kwargs(config.env_id), **({"render_mode": "rgb_array"} if video else {}))
     pathway_names = [p.name for p in env.get_wrapper_attr("pathways")]
     has_screen = "screen" in env.observation_space.spaces
     rows: list[dict[str, Any]] = []

@@ -8,7 +8,10 @@ or predicted (a pathway of several ticks perceives after the first; the facts ar
 
 * ``env_facts``: the agent's position and direction in MiniGrid; the distance to the nearest obstacle
   in Dynamic-Obstacles; in MultiRoom, whether the agent is on or facing a door and the distance to
-  the nearest door.
+  the nearest door; in ViZDoom, when its labels buffer is on (``defend_center(labels=True)``, which
+  evaluation sets), the monsters on screen, the distance to the nearest and the height of the
+  tallest on screen.
+* ``trace_env_kwargs``: what evaluation adds to a run's env kwargs so that its traces hold those facts.
 """
 
 from __future__ import annotations
@@ -19,7 +22,14 @@ import gymnasium as gym
 from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 from minigrid.minigrid_env import MiniGridEnv
 
-__all__ = ["env_facts", "obstacle_distance", "door_distance", "at_door"]
+__all__ = ["env_facts", "trace_env_kwargs", "monsters_on_screen", "obstacle_distance", "door_distance", "at_door"]
+
+PLAYER = "DoomPlayer"  # ViZDoom labels the player's own sprite too
+
+
+def trace_env_kwargs(env_id: str) -> dict[str, Any]:
+    """``{"labels": True}`` for the ViZDoom ids, whose traces then record the monsters on screen."""
+    return {"labels": True} if str(gym.spec(env_id).entry_point).startswith("opcost_gym.envs.vizdoom") else {}
 
 
 def env_facts(env: gym.Env) -> dict[str, Any]:
@@ -34,7 +44,26 @@ def env_facts(env: gym.Env) -> dict[str, Any]:
     if isinstance(unwrapped, MultiRoomEnv):
         facts["at_door"] = int(at_door(unwrapped))
         facts["door_distance"] = door_distance(unwrapped)
+    if type(unwrapped).__module__.startswith("vizdoom") and unwrapped.game.is_labels_buffer_enabled():
+        facts.update(monsters_on_screen(unwrapped))
     return facts
+
+
+def monsters_on_screen(env) -> dict[str, Any]:
+    """From a ViZDoom env's labels buffer: ``monsters_in_view``, the number of labelled objects on
+    screen but the player; ``monster_distance``, the nearest one's distance from the player in map
+    units; ``monster_height``, the tallest one's height on screen in pixels (``None`` for both where
+    none is in view, or the episode is over)."""
+    import vizdoom as vzd
+
+    state = env.state
+    monsters = [] if state is None else [label for label in state.labels if label.object_name != PLAYER]
+    if not monsters:
+        return {"monsters_in_view": 0, "monster_distance": None, "monster_height": None}
+    x, y = (env.game.get_game_variable(v) for v in (vzd.GameVariable.POSITION_X, vzd.GameVariable.POSITION_Y))
+    distance = min(((m.object_position_x - x) ** 2 + (m.object_position_y - y) ** 2) ** 0.5 for m in monsters)
+    return {"monsters_in_view": len(monsters), "monster_distance": round(distance, 1),
+            "monster_height": max(m.height for m in monsters)}
 
 
 def obstacle_distance(env: DynamicObstaclesEnv) -> int:

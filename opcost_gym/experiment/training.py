@@ -20,7 +20,7 @@ import torch as th
 from sb3_contrib import RecurrentPPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from opcost_gym.experiment.checkpoint import Checkpoint, restore
 from opcost_gym.experiment.config import TrainConfig, make_env
@@ -166,7 +166,7 @@ def _schedule(config: TrainConfig) -> BonusSchedule:
     return BonusSchedule(config.lam, ramp_steps=config.bonus_ramp, **common)
 
 
-def _stage_envs(run: RunFolder, stages: list[TrainConfig], stage: int, seed: int, append: bool) -> DummyVecEnv:
+def _stage_envs(run: RunFolder, stages: list[TrainConfig], stage: int, seed: int, append: bool) -> VecEnv:
     """The vector env of a curriculum stage (the last is the run's own env), logging to its monitor
     folder; ``append`` continues the monitor files of a killed run."""
     final = stage == len(stages) - 1
@@ -176,6 +176,7 @@ def _stage_envs(run: RunFolder, stages: list[TrainConfig], stage: int, seed: int
         seed=seed,
         monitor_dir=str(run.monitor_dir if final else run.monitor_dir / f"stage{stage}"),
         monitor_kwargs={"override_existing": not append},
+        vec_env_cls=SubprocVecEnv if stages[stage].subprocess_envs else DummyVecEnv,
     )
 
 

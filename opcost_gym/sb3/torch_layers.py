@@ -2,7 +2,7 @@
 
 * ``PerceptionEncoder``: ``phi``, one encoder per observation key (grid CNN, pixel CNN, MLP), fused
   into the latent ``z = tanh(W [features])``.
-* ``grid_cnn`` and ``nature_cnn``: the image encoders it picks from.
+* ``grid_cnn``, ``nature_cnn`` and ``small_pixel_cnn``: the image encoders it picks from.
 * ``mlp``: the heads' multilayer perceptron with orthogonal initialisation.
 """
 
@@ -14,9 +14,15 @@ from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space_channels_first, preprocess_obs
 from torch import nn
 
-__all__ = ["PerceptionEncoder", "grid_cnn", "nature_cnn", "mlp", "GRID_MAX_SIDE"]
+__all__ = ["PerceptionEncoder", "grid_cnn", "nature_cnn", "small_pixel_cnn", "mlp", "GRID_MAX_SIDE", "NATURE_MIN_SIDE"]
 
 GRID_MAX_SIDE = 16  # images no larger than this a side are symbolic grids (MiniGrid), not pixels
+NATURE_MIN_SIDE = 36  # the smallest side on which the Nature CNN's three kernels fit
+
+
+def _output_size(net: nn.Module, channels: int, height: int, width: int) -> int:
+    with th.no_grad():
+        return net(th.zeros(1, channels, height, width)).shape[1]
 
 
 def grid_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
@@ -27,9 +33,7 @@ def grid_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
         nn.Conv2d(32, 64, 2), nn.ReLU(),
         nn.Flatten(),
     )
-    with th.no_grad():
-        size = net(th.zeros(1, channels, height, width)).shape[1]
-    return net, size
+    return net, _output_size(net, channels, height, width)
 
 
 def nature_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
@@ -40,9 +44,19 @@ def nature_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
         nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
         nn.Flatten(),
     )
-    with th.no_grad():
-        size = net(th.zeros(1, channels, height, width)).shape[1]
-    return net, size
+    return net, _output_size(net, channels, height, width)
+
+
+def small_pixel_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
+    """A lighter encoder for pixels too small for the Nature CNN (e.g. 30x40), scaled to [0, 1]:
+    on 30x40 a sixth of the Nature CNN's multiply-adds on 60x80."""
+    net = nn.Sequential(
+        nn.Conv2d(channels, 16, 4, stride=2), nn.ReLU(),
+        nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(),
+        nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(),
+        nn.Flatten(),
+    )
+    return net, _output_size(net, channels, height, width)
 
 
 class _ImageInput(nn.Module):
@@ -64,8 +78,8 @@ class PerceptionEncoder(nn.Module):
     """``phi``: encodes the perception keys of an observation into a latent of size ``latent_dim``.
 
     Each key gets an encoder chosen from its space: a 3-D ``Box`` no larger than 16 a side is a
-    MiniGrid grid (``grid_cnn`` on raw ids), a larger one is pixels (``nature_cnn`` on values / 255),
-    anything else is flattened (Discrete and MultiDiscrete one-hot) through a 64-unit MLP.
+    MiniGrid grid (``grid_cnn`` on raw ids), a larger one is pixels (``nature_cnn`` on values / 255,
+    or ``small_pixel_cnn`` where a side is under 36), anything else is flattened (Discrete and MultiDiscrete one-hot) through a 64-unit MLP.
     """
 
     def __init__(self, observation_space: spaces.Dict, keys: list[str], latent_dim: int):
@@ -79,7 +93,11 @@ class PerceptionEncoder(nn.Module):
                 channels_last = not is_image_space_channels_first(space)
                 height, width, channels = space.shape if channels_last else np.roll(space.shape, -1)
                 pixels = max(height, width) > GRID_MAX_SIDE
-                cnn, size = (nature_cnn if pixels else grid_cnn)(channels, height, width)
+                if not pixels:
+                    build = grid_cnn
+                else:
+                    build = nature_cnn if min(height, width) >= NATURE_MIN_SIDE else small_pixel_cnn
+                cnn, size = build(channels, height, width)
                 encoders[key] = _ImageInput(cnn, 1.0 / 255.0 if pixels else 1.0, channels_last)
             else:
                 size = 64

@@ -1,0 +1,77 @@
+"""Pixel training speed on ViZDoom: each lever of issue 13 alone, then together, against today's settings.
+
+Every setting trains ``OpCostPPO`` (gate held at observe, so the encoder runs on every row) for
+``--steps`` env steps after a warm-up rollout; the settings take turns, ``--rounds`` times, in this
+one process, and each prints its median steps/s and its ratio to today's settings.
+
+    python benchmarks/vizdoom_speed.py --rounds 2 --steps 4096
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+import opcost_gym  # noqa: F401  (registers the ids)
+from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
+
+ENV_ID = "OpCost-Vizdoom-DefendCenter-v1"
+TODAY = {"n_envs": 8, "n_steps": 128, "batch_size": 256, "n_epochs": 4, "grey": False, "downscale": 2,
+         "subprocess": False, "threads": 1}
+SETTINGS = {
+    "today (8 envs, n_steps 128, batch 256, 4 epochs, colour)": {},
+    "grey": {"grey": True},
+    "30x40 (the small CNN)": {"downscale": 4},
+    "2 epochs": {"n_epochs": 2},
+    "batch 1024": {"batch_size": 1024},
+    "16 envs, n_steps 64": {"n_envs": 16, "n_steps": 64},
+    "envs in subprocesses": {"subprocess": True},
+    "envs in subprocesses, 2 torch threads": {"subprocess": True, "threads": 2},
+    "grey, 2 epochs, batch 1024, 16 envs, subprocesses":
+        {"grey": True, "n_epochs": 2, "batch_size": 1024, "n_envs": 16, "n_steps": 64, "subprocess": True},
+    "grey 30x40, 16 envs, subprocesses":
+        {"grey": True, "downscale": 4, "n_envs": 16, "n_steps": 64, "subprocess": True},
+    "grey 30x40, 2 epochs, 16 envs, subprocesses":
+        {"grey": True, "downscale": 4, "n_epochs": 2, "n_envs": 16, "n_steps": 64, "subprocess": True},
+}
+
+
+def steps_per_second(setting: dict, steps: int) -> float:
+    s = {**TODAY, **setting}
+    th.set_num_threads(s["threads"])
+    env = make_vec_env(ENV_ID, n_envs=s["n_envs"], seed=0, env_kwargs={"grey": s["grey"], "downscale": s["downscale"]},
+                       vec_env_cls=SubprocVecEnv if s["subprocess"] else DummyVecEnv)
+    model = OpCostPPO(OpCostPolicy, env, n_steps=s["n_steps"], batch_size=s["batch_size"], n_epochs=s["n_epochs"],
+                      seed=0, device="cpu", hold_gate=True)
+    model.learn(s["n_envs"] * s["n_steps"])
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    seconds = time.perf_counter() - start
+    env.close()
+    return (model.num_timesteps - s["n_envs"] * s["n_steps"]) / seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=4096, help="env steps timed per setting and round")
+    args = parser.parse_args()
+    rates: dict[str, list[float]] = {name: [] for name in SETTINGS}
+    for _ in range(args.rounds):
+        for name, setting in SETTINGS.items():
+            rates[name].append(steps_per_second(setting, args.steps))
+    print(f"env={ENV_ID} rounds={args.rounds} steps={args.steps} gate held at observe")
+    baseline = statistics.median(next(iter(rates.values())))
+    print(f"{'setting':70s} {'steps/s':>8s} {'ratio':>6s}")
+    for name, values in rates.items():
+        rate = statistics.median(values)
+        print(f"{name:70s} {rate:8.0f} {rate / baseline:6.2f}")
+
+
+if __name__ == "__main__":
+    main()
