@@ -20,6 +20,7 @@ EXTRA=${EXTRA:-}
 EPISODES=${EPISODES:-100}
 declare -A FORMS=(
   [bonus_lam0.005]="--cost-form bonus --lam 0.005"
+  [bonus_lam0.01]="--cost-form bonus --lam 0.01"
   [bonus_lam0.015]="--cost-form bonus --lam 0.015"
   [bonus_lam0.02]="--cost-form bonus --lam 0.02"
   [charge_lam0.02]="--cost-form charge --lam 0.02"
