@@ -128,7 +128,9 @@ def train(
     out: Optional[Path] = typer.Option(None, help="run folder (default: runs/ENV__ALGO__lamL__seedS__TIME)"),
     resume: Optional[Path] = typer.Option(None, help="continue this killed run from its last checkpoint"),
     until: Optional[int] = typer.Option(None, min=1, help="with --resume: the env steps to train in all, "
-                                        "instead of the run's own (recorded in its config.json)"),
+                                        "instead of the run's own (recorded in its config.json); a finished "
+                                        "run trains on from its last checkpoint, its model and evaluation "
+                                        "moved to finished_at_<steps>/"),
     threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)"),
     **options,
 ):

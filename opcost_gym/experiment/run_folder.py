@@ -73,6 +73,18 @@ class RunFolder:
         self.path.mkdir(parents=True, exist_ok=True)
         _write_json(self.config_file, {"config": config.to_json(), "versions": package_versions()})
 
+    def set_aside_finished(self) -> Path:
+        """Moves the finished run's model, summary and evaluation into ``finished_at_<steps>/`` (so a
+        run trained on does not lose them), and returns that folder."""
+        steps = self.read_summary()["num_timesteps"]
+        aside = self.path / f"finished_at_{steps}"
+        aside.mkdir()
+        for path in (self.model_file, self.summary_file, self.eval_file, self.traces_file, self.frames_file,
+                     *self.path.glob(f"{self.video_stem.name}.*")):
+            if path.is_file():
+                os.replace(path, aside / path.name)
+        return aside
+
     def set_steps(self, steps: int) -> None:
         """Rewrites ``config.json`` with ``steps``, the env steps the run trains in all."""
         record = json.loads(self.config_file.read_text())
@@ -98,7 +110,7 @@ class RunFolder:
     def read_state(self) -> dict[str, Any]:
         """The latest checkpoint's state; ``RunError`` if the run finished or has no checkpoint."""
         if self.model_file.is_file():
-            raise RunError(f"{self.path} has finished training: nothing to resume")
+            raise RunError(f"{self.path} has finished training: nothing to resume (--until N trains it on to N steps)")
         if not self.state_file.is_file():
             raise RunError(f"{self.path} has no checkpoint to resume from")
         try:

@@ -62,11 +62,17 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
           until: int | None = None):
     """Trains ``config`` into the run folder ``out``, or with ``resume`` continues the run there from
     its last checkpoint (``config`` is then read from the folder; ``until`` changes the env steps it
-    trains in all, recorded in its ``config.json``). Returns the trained model."""
+    trains in all, recorded in its ``config.json``; a finished run trains on to ``until`` from its
+    last checkpoint, its model and evaluation moved to ``finished_at_<steps>/``). Returns the
+    trained model."""
     run = RunFolder(out)
     source = None  # the solved run a fork starts from
     if resume:
         config = run.read_config()
+        if run.model_file.is_file() and until is not None and until > config.steps:
+            if not run.state_file.is_file():
+                raise RunError(f"{run} has no checkpoint to train on from")
+            run.set_aside_finished()
         state = run.read_state()
         if until is not None:
             if until < state["num_timesteps"]:
@@ -120,6 +126,7 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
         checkpoint.stop = None
         checkpoint.save(with_envs=False)
         resuming = False
+    checkpoint.save(with_envs=False)  # so that --until can train the finished run on from here
     model.save(run.model_file)
     summary = {"num_timesteps": model.num_timesteps, "train_seconds": checkpoint.train_seconds(),
                "bonus_switched_at": schedule.switched_at}
