@@ -180,7 +180,10 @@ def test_resume_until_trains_a_killed_run_to_another_step_count(tmp_path, monkey
     assert result.exit_code == 0, result.output
     assert OpCostPPO.load(run / "model.zip").num_timesteps == 128
     assert OpCostPPO.load(run / "finished_at_96" / "model.zip").num_timesteps == 96
-    assert {p.name for p in (run / "finished_at_96").iterdir()} == {"model.zip", "run.json", "eval.json", "traces.csv"}
+    aside = run / "finished_at_96"
+    assert {p.name for p in aside.iterdir()} == {"config.json", "model.zip", "run.json", "eval.json", "traces.csv"}
+    assert json.loads((aside / "config.json").read_text())["config"]["steps"] == 96
+    assert invoke("eval", aside, "--episodes", 2).exit_code == 0  # a run folder of its own
     assert not (run / "eval.json").exists()
     result = invoke("train", "--resume", run)
     assert result.exit_code == 2 and "--until N trains it on" in result.output

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -74,11 +75,13 @@ class RunFolder:
         _write_json(self.config_file, {"config": config.to_json(), "versions": package_versions()})
 
     def set_aside_finished(self) -> Path:
-        """Moves the finished run's model, summary and evaluation into ``finished_at_<steps>/`` (so a
-        run trained on does not lose them), and returns that folder."""
+        """Moves the finished run's model, summary and evaluation into ``finished_at_<steps>/``, with a
+        copy of its ``config.json``, so that a run trained on keeps them as a run folder of their own;
+        returns that folder."""
         steps = self.read_summary()["num_timesteps"]
         aside = self.path / f"finished_at_{steps}"
         aside.mkdir()
+        shutil.copy2(self.config_file, aside / self.config_file.name)
         for path in (self.model_file, self.summary_file, self.eval_file, self.traces_file, self.frames_file,
                      *self.path.glob(f"{self.video_stem.name}.*")):
             if path.is_file():
