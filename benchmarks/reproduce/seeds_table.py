@@ -27,7 +27,7 @@ RESULTS = Path(__file__).resolve().parents[1] / "results"
 SEEDS = RESULTS / "dynamic_obstacles_seeds"
 RANDOM_DELAY = RESULTS / "dynamic_obstacles_random_delay"
 MULTIROOM = RESULTS / "multiroom_seeds"
-MULTIROOM_BASES = ("n4s5_base_450k", "n6s6_base", "n6s6_free_gate_1200k")
+MULTIROOM_BASES = ("n4s5_base_450k", "n6s6_base", "n6s6_free_gate_1200k", "n6_free_gate")
 MULTIROOM_FORKS = ("n4s5_forks", "n6s6_forks")
 BASES = ("free_gate", "hold_gate", "base_held", "base_held_predloss", "base_sequence_minibatches")
 FORKS = ("forks_predloss", "forks_held")
@@ -38,6 +38,12 @@ def last_logged(run: Path, key: str) -> float | None:
     with open(run / "progress.csv", newline="") as file:
         values = [row[key] for row in csv.DictReader(file) if row.get(key)]
     return float(values[-1]) if values else None
+
+
+def energy_saved(report: dict, k: float) -> float:
+    """One minus the energy an evaluation spent per step over an always-observe agent's (``k`` a step)."""
+    episodes = report["per_episode"]
+    return 1 - sum(e["energy"] for e in episodes) / sum(e["steps"] for e in episodes) / k
 
 
 def seed_rows(group: Path) -> list[dict]:
@@ -55,9 +61,12 @@ def seed_rows(group: Path) -> list[dict]:
             "steps": config.steps,
             "target": config.target_prediction,
             "solved_at": summary["bonus_switched_at"],
+            "stages_passed_at": summary.get("stages_passed_at", []),
+            "stages": len(config.curriculum),
             "minutes": summary["train_seconds"] / 60,
             "success": report["success"]["mean"],
             "prediction": report["prediction_rate"]["mean"],
+            "energy_saved": energy_saved(report, config.k),
             "lam": last_logged(run, "opcost/lam"),
         })
     return rows
@@ -69,9 +78,13 @@ def seed_stats(values: list[float]) -> str:
     return f"{stats['mean']:.2f} [{interval_text(stats)}] · {stats['iqm']:.2f} · {stats['min']:.2f} to {stats['max']:.2f}"
 
 
-def base_table(groups: dict[str, Path]) -> list[str]:
-    lines = ["| recipe | solved (rolling success 0.9 within the run's steps) | solved at, per seed | "
-             "success: mean [95% CI] · IQM · worst to best | prediction rate | train min per seed |", "|---|---|---|---|---|---|"]
+def base_table(groups: dict[str, Path], stages: bool = False) -> list[str]:
+    """A row per recipe of ``lam = 0`` runs; with ``stages``, the steps at which each seed passed each
+    curriculum stage ("-" for a stage not passed)."""
+    stage_header = "curriculum stages passed at, per seed | " if stages else ""
+    lines = ["| recipe | solved (rolling success 0.9 within the run's steps) | " + stage_header + "solved at, per seed | "
+             "success: mean [95% CI] · IQM · worst to best | prediction rate | train min per seed |",
+             "|---|---|---|---|---|---|" + ("---|" if stages else "")]
     for group, folder in groups.items():
         rows = seed_rows(folder)
         if not rows:
@@ -79,15 +92,18 @@ def base_table(groups: dict[str, Path]) -> list[str]:
         solved = sum(row["solved_at"] is not None for row in rows)
         steps = ", ".join("never" if row["solved_at"] is None else f"{row['solved_at'] / 1000:.0f}k" for row in rows)
         success = [row["success"] for row in rows]
-        lines.append(f"| {group} | **{solved} of {len(rows)}** by {rows[0]['steps'] / 1000:.0f}k | {steps} | {seed_stats(success)} | "
+        passed = "; ".join(", ".join([f"{at / 1000:.0f}k" for at in row["stages_passed_at"]]
+                                     + ["-"] * (row["stages"] - len(row["stages_passed_at"]))) for row in rows)
+        lines.append(f"| {group} | **{solved} of {len(rows)}** by {rows[0]['steps'] / 1000:.0f}k | "
+                     + (f"{passed} | " if stages else "") + f"{steps} | {seed_stats(success)} | "
                      f"{np.mean([row['prediction'] for row in rows]):.2f} | {np.mean([row['minutes'] for row in rows]):.1f} |")
     return lines
 
 
 def fork_table(groups: dict[str, Path]) -> list[str]:
     lines = ["| objective | seeds | success: mean [95% CI] · IQM · worst to best | prediction rate: the same | "
-             "within 0.03 of the target | per seed (success @ prediction) | final λ, per seed | train min per seed |",
-             "|---|---|---|---|---|---|---|---|"]
+             "within 0.03 of the target | energy saved | per seed (success @ prediction) | final λ, per seed | "
+             "train min per seed |", "|---|---|---|---|---|---|---|---|---|"]
     for name, group in groups.items():
         rows = seed_rows(group)
         if not rows:
@@ -98,16 +114,17 @@ def fork_table(groups: dict[str, Path]) -> list[str]:
         within = "" if target is None else f"{sum(abs(p - target) <= 0.03 for p in prediction)} of {len(rows)}"
         per_seed = ", ".join(f"{row['seed']}: {row['success']:.2f} @ {row['prediction']:.2f}" for row in rows)
         lams = ", ".join(f"{row['lam']:.3f}" for row in rows if row["lam"] is not None)
-        lines.append(f"| {name} | {len(rows)} | {seed_stats(success)} | {seed_stats(prediction)} | {within} | {per_seed} | "
-                     f"{lams} | {np.mean([row['minutes'] for row in rows]):.1f} |")
+        saved = np.mean([row["energy_saved"] for row in rows])
+        lines.append(f"| {name} | {len(rows)} | {seed_stats(success)} | {seed_stats(prediction)} | {within} | {saved:.2f} | "
+                     f"{per_seed} | {lams} | {np.mean([row['minutes'] for row in rows]):.1f} |")
     return lines
 
 
 def random_gate_table(forks: Path) -> list[str]:
     """The learned gate against the random gate forked from the same base at the rate it reached."""
     lines = ["| target | seeds | learned gate: success, mean [95% CI] · IQM · worst to best | random gate: the same | "
-             "prediction, learned / random | learned minus random, per seed | learned better |",
-             "|---|---|---|---|---|---|---|"]
+             "prediction, learned / random | learned minus random, per seed | learned better | "
+             "train min per seed, random gate |", "|---|---|---|---|---|---|---|---|"]
     for random_group in sorted(forks.glob("random_gate_target*")):
         target = random_group.name.removeprefix("random_gate_target")
         learned = {row["seed"]: row for row in seed_rows(forks / f"charge_target{target}")}
@@ -120,7 +137,8 @@ def random_gate_table(forks: Path) -> list[str]:
         rates = (f"{np.mean([learned[seed]['prediction'] for seed in seeds]):.2f} / "
                  f"{np.mean([random[seed]['prediction'] for seed in seeds]):.2f}")
         lines.append(f"| {target} | {len(seeds)} | {seed_stats(ours)} | {seed_stats(theirs)} | {rates} | {gaps} | "
-                     f"{sum(a > b for a, b in zip(ours, theirs))} of {len(seeds)} |")
+                     f"{sum(a > b for a, b in zip(ours, theirs))} of {len(seeds)} | "
+                     f"{np.mean([random[seed]['minutes'] for seed in seeds]):.1f} |")
     return lines
 
 
@@ -168,7 +186,8 @@ if __name__ == "__main__":
     print("\nrandom time costs, lam = 0 bases:\n" + "\n".join(base_table({s.name: s / "base" for s in settings})))
     print("\nrandom time costs, target 0.5 forks:\n"
           + "\n".join(fork_table({s.name: s / "target0.5" for s in settings})))
-    print("\nMultiRoom, lam = 0 bases:\n" + "\n".join(base_table({group: MULTIROOM / group for group in MULTIROOM_BASES})))
+    print("\nMultiRoom, lam = 0 bases:\n"
+          + "\n".join(base_table({group: MULTIROOM / group for group in MULTIROOM_BASES}, stages=True)))
     for forks in MULTIROOM_FORKS:
         groups = {path.name: path for path in sorted((MULTIROOM / forks).glob("*")) if not path.name.startswith("random_gate")}
         print(f"\nMultiRoom {forks}:\n" + "\n".join(fork_table(groups)))

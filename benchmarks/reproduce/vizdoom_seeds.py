@@ -2,13 +2,16 @@
 trade-offs forked from them against the random gate at the same rate.
 
 Each seed trains ``OpCost-Vizdoom-DefendCenter-v1`` (the gate held at observe, 8 envs, ``n_steps``
-128, batch 256, learning rate 2.5e-4; ``results/vizdoom_seeds/base/lam0_seed<S>``). The figure shows
+128, batch 256, learning rate 2.5e-4; ``results/vizdoom_seeds/base/lam0_seed<S>``), and with the
+speed levers of ``benchmarks/vizdoom_speed.py``: a grey screen, 16 envs of ``n_steps`` 64 in
+subprocesses, 2 epochs, at 60x80 (``base_grey60x80``) and at 30x40 (``base_fast``). The figure shows
 the rolling mean over 100 episodes of the return plus one against env steps and frames (4 a step):
 the kills of an episode where it ends in the agent's death, as every episode here does once it
 lasts less than the game's 2100 tics. The table adds, for each evaluated seed, the kills an episode
 (its positive rewards) over the evaluation's episodes, from its traces. The forks
 (``results/vizdoom_seeds/forks/<objective>/seed<S>``) are tabulated by their kills as a share of
-their seed's base, and their prediction rate, over seeds.
+their seed's base, their prediction rate and the energy they save, over seeds, with the env steps,
+frames and minutes each seed trained.
 
     python benchmarks/reproduce/vizdoom_seeds.py
 """
@@ -27,8 +30,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from opcost_gym.experiment import RunFolder, read_traces  # noqa: E402
 from opcost_gym.experiment.seeds import interval_text, over_seeds  # noqa: E402
+from seeds_table import energy_saved  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "vizdoom_seeds"
+BASES = {"base": "today's settings", "base_grey60x80": "grey 60x80, 2 epochs, 16 envs, subprocesses",
+         "base_fast": "grey 30x40, 2 epochs, 16 envs, subprocesses"}
 FRAME_SKIP = 4
 
 
@@ -63,7 +69,8 @@ def fork_table() -> list[str]:
     base = {RunFolder(run).read_config().seed: mean_kills(run)
             for run in sorted((RESULTS / "base").glob("lam0_seed*")) if RunFolder(run).traces_file.is_file()}
     lines = ["| objective | seeds | kills, share of the base's: mean [95% CI] · lowest | prediction rate: the same | "
-             "per seed (kills @ prediction, base kills) | final λ, per seed |", "|---|---|---|---|---|---|"]
+             "energy saved: the same | per seed (kills @ prediction, base kills) | final λ, per seed | env steps (frames) | "
+             "train min per seed |", "|---|---|---|---|---|---|---|---|---|"]
     for group in sorted(path for path in (RESULTS / "forks").glob("*") if path.is_dir()):
         runs = [run for run in sorted(group.glob("seed*")) if RunFolder(run).traces_file.is_file()]
         if not runs:
@@ -71,25 +78,31 @@ def fork_table() -> list[str]:
         seeds = [RunFolder(run).read_config().seed for run in runs]
         fork_kills = [mean_kills(run) for run in runs]
         shares = [k / base[seed] for k, seed in zip(fork_kills, seeds)]
-        rates = [RunFolder(run).read_eval()["prediction_rate"]["mean"] for run in runs]
+        folders = [RunFolder(run) for run in runs]
+        rates = [folder.read_eval()["prediction_rate"]["mean"] for folder in folders]
+        saved = [energy_saved(folder.read_eval(), folder.read_config().k) for folder in folders]
+        steps = folders[0].read_config().steps
+        minutes = sum(folder.read_summary()["train_seconds"] for folder in folders) / 60 / len(folders)
         lams = []
         for run in runs:
             with open(run / "progress.csv", newline="") as file:
                 lams.append([row["opcost/lam"] for row in csv.DictReader(file) if row.get("opcost/lam")][-1])
         per_seed = ", ".join(f"{seed}: {k:.2f} @ {r:.2f} ({base[seed]:.2f})" for seed, k, r in zip(seeds, fork_kills, rates))
-        lines.append(f"| {group.name} | {len(runs)} | {stats(shares)} | {stats(rates)} | {per_seed} | "
-                     f"{', '.join(f'{float(lam):.3f}' for lam in lams)} |")
+        lines.append(f"| {group.name} | {len(runs)} | {stats(shares)} | {stats(rates)} | {stats(saved)} | {per_seed} | "
+                     f"{', '.join(f'{float(lam):.3f}' for lam in lams)} | {steps / 1000:.0f}k ({steps * FRAME_SKIP / 1e6:.1f}M) | "
+                     f"{minutes:.0f} |")
     return lines
 
 
 def main() -> None:
     argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
-    runs = sorted(path.parent for path in (RESULTS / "base").glob("lam0_seed*/config.json"))
+    runs = {name: sorted(path.parent for path in (RESULTS / name).glob("lam0_seed*/config.json")) for name in BASES}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for run in runs:
-        steps, values = curve(run)
-        for ax, scale in zip(axes, (1, FRAME_SKIP)):
-            ax.plot([s * scale for s in steps], values, label=run.name)
+    for (name, settings), style in zip(BASES.items(), ("-", "--", ":")):
+        for run, colour in zip(runs[name], ("C0", "C1", "C2")):
+            steps, values = curve(run)
+            for ax, scale in zip(axes, (1, FRAME_SKIP)):
+                ax.plot([s * scale for s in steps], values, style, color=colour, label=f"{run.name}, {settings}")
     for ax, label in zip(axes, ("env steps", "frames")):
         ax.set_xlabel(label)
         ax.set_ylabel("kills an episode (return + 1, rolling mean of 100)")
@@ -100,12 +113,16 @@ def main() -> None:
     figure = RESULTS / "base_learning_curves.png"
     fig.savefig(figure, dpi=100)
     print(f"wrote {figure}")
-    print("| seed | env steps | frames | last rolling return + 1 | evaluation: episodes, kills an episode (range) | train min |")
-    print("|---|---|---|---|---|---|")
-    for run in runs:
-        steps, values = curve(run)
+    print("| settings | seed | env steps | frames | last rolling return + 1 | evaluation: episodes, kills an episode (range) | "
+          "train min |")
+    print("|---|---|---|---|---|---|---|")
+    for name, run in ((name, run) for name in BASES for base in runs[name]
+                      for run in [*sorted(base.glob("finished_at_*")), base]):
         folder = RunFolder(run)
-        cells = [run.name, f"{steps[-1] / 1000:.0f}k", f"{steps[-1] * FRAME_SKIP / 1e6:.2f}M", f"{values[-1]:.2f}"]
+        steps = folder.read_summary()["num_timesteps"] if folder.summary_file.is_file() else curve(run)[0][-1]
+        rolling = f"{curve(run)[1][-1]:.2f}" if list(run.glob("progress*.csv")) else ""
+        cells = [BASES[name], str(run.relative_to(RESULTS / name)), f"{steps / 1000:.0f}k", f"{steps * FRAME_SKIP / 1e6:.2f}M",
+                 rolling]
         if folder.traces_file.is_file():
             episode_kills = kills(run)
             cells.append(f"{len(episode_kills)}, {sum(episode_kills) / len(episode_kills):.2f} "
@@ -114,6 +131,15 @@ def main() -> None:
             cells.append("not evaluated")
         cells.append(f"{folder.read_summary()['train_seconds'] / 60:.0f}" if folder.summary_file.is_file() else "")
         print("| " + " | ".join(cells) + " |")
+    print()
+    for name, settings in BASES.items():
+        evaluated = [run for run in runs[name] if RunFolder(run).traces_file.is_file()]
+        if evaluated:
+            minutes = [RunFolder(run).read_summary()["train_seconds"] / 60 for run in evaluated]
+            steps = RunFolder(evaluated[0]).read_summary()["num_timesteps"]
+            print(f"{settings}, {steps / 1000:.0f}k steps: kills an episode over {len(evaluated)} seeds "
+                  f"{stats([mean_kills(run) for run in evaluated])} "
+                  f"(mean [95% CI] · lowest), {sum(minutes) / len(minutes):.0f} train min per seed")
     print()
     print("\n".join(fork_table()))
 
