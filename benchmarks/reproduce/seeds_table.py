@@ -28,7 +28,7 @@ SEEDS = RESULTS / "dynamic_obstacles_seeds"
 RANDOM_DELAY = RESULTS / "dynamic_obstacles_random_delay"
 MULTIROOM = RESULTS / "multiroom_seeds"
 MULTIROOM_BASES = ("n4s5_base_450k", "n6s6_base", "n6s6_free_gate_1200k", "n6_free_gate")
-MULTIROOM_FORKS = ("n4s5_forks", "n6s6_forks")
+MULTIROOM_FORKS = ("n4s5_forks", "n6s6_forks", "n6_forks")
 BASES = ("free_gate", "hold_gate", "base_held", "base_held_predloss", "base_sequence_minibatches")
 FORKS = ("forks_predloss", "forks_held")
 
@@ -94,7 +94,9 @@ def base_table(groups: dict[str, Path], stages: bool = False) -> list[str]:
         success = [row["success"] for row in rows]
         passed = "; ".join(", ".join([f"{at / 1000:.0f}k" for at in row["stages_passed_at"]]
                                      + ["-"] * (row["stages"] - len(row["stages_passed_at"]))) for row in rows)
-        lines.append(f"| {group} | **{solved} of {len(rows)}** by {rows[0]['steps'] / 1000:.0f}k | "
+        budgets = [f"{row['steps'] / 1000:.0f}k" for row in rows]
+        budgets = budgets[0] if len(set(budgets)) == 1 else ", ".join(budgets)  # per seed where they differ
+        lines.append(f"| {group} | **{solved} of {len(rows)}** by {budgets} | "
                      + (f"{passed} | " if stages else "") + f"{steps} | {seed_stats(success)} | "
                      f"{np.mean([row['prediction'] for row in rows]):.2f} | {np.mean([row['minutes'] for row in rows]):.1f} |")
     return lines
