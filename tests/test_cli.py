@@ -183,6 +183,7 @@ def test_resume_until_trains_a_killed_run_to_another_step_count(tmp_path, monkey
     aside = run / "finished_at_96"
     assert {p.name for p in aside.iterdir()} == {"config.json", "model.zip", "run.json", "eval.json", "traces.csv"}
     assert json.loads((aside / "config.json").read_text())["config"]["steps"] == 96
+    assert json.loads((aside / "eval.json").read_text())["run"] == "finished_at_96"
     assert invoke("eval", aside, "--episodes", 2).exit_code == 0  # a run folder of its own
     assert not (run / "eval.json").exists()
     result = invoke("train", "--resume", run)

@@ -86,6 +86,9 @@ class RunFolder:
                      *self.path.glob(f"{self.video_stem.name}.*")):
             if path.is_file():
                 os.replace(path, aside / path.name)
+        moved = RunFolder(aside)
+        if moved.eval_file.is_file():  # it names the folder it evaluated
+            moved.write_eval({key: value for key, value in moved.read_eval().items() if key != "run"})
         return aside
 
     def set_steps(self, steps: int) -> None:

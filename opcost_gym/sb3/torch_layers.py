@@ -36,27 +36,26 @@ def grid_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
     return net, _output_size(net, channels, height, width)
 
 
+def _conv_stack(channels: int, height: int, width: int,
+                layers: tuple[tuple[int, int, int], ...]) -> tuple[nn.Module, int]:
+    """ReLU convolutions of ``(out_channels, kernel, stride)`` each, flattened, and the output size."""
+    modules: list[nn.Module] = []
+    for out_channels, kernel, stride in layers:
+        modules += [nn.Conv2d(channels, out_channels, kernel, stride=stride), nn.ReLU()]
+        channels = out_channels
+    net = nn.Sequential(*modules, nn.Flatten())
+    return net, _output_size(net, modules[0].in_channels, height, width)
+
+
 def nature_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
     """The Nature-DQN encoder for pixels scaled to [0, 1]."""
-    net = nn.Sequential(
-        nn.Conv2d(channels, 32, 8, stride=4), nn.ReLU(),
-        nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
-        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
-        nn.Flatten(),
-    )
-    return net, _output_size(net, channels, height, width)
+    return _conv_stack(channels, height, width, ((32, 8, 4), (64, 4, 2), (64, 3, 1)))
 
 
 def small_pixel_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
     """A lighter encoder for pixels too small for the Nature CNN (e.g. 30x40), scaled to [0, 1]:
     on 30x40 a sixth of the Nature CNN's multiply-adds on 60x80."""
-    net = nn.Sequential(
-        nn.Conv2d(channels, 16, 4, stride=2), nn.ReLU(),
-        nn.Conv2d(16, 32, 3, stride=2), nn.ReLU(),
-        nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(),
-        nn.Flatten(),
-    )
-    return net, _output_size(net, channels, height, width)
+    return _conv_stack(channels, height, width, ((16, 4, 2), (32, 3, 2), (32, 3, 1)))
 
 
 class _ImageInput(nn.Module):
