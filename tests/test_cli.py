@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from opcost_gym.cli import DEMO_FORKS, app
 from opcost_gym.sb3 import OpCostPPO
-from opcost_gym.experiment import TrainConfig, evaluate, make_env
+from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, make_env
 from opcost_gym.experiment.config import field_help
 
 ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
@@ -162,6 +162,18 @@ def test_envs_in_subprocesses_train_the_same_model_and_resume_with_new_envs(tmp_
     result = invoke("train", "--resume", run)
     assert result.exit_code == 0, result.output
     assert OpCostPPO.load(run / "model.zip").num_timesteps == 96
+
+
+def test_a_run_folder_that_another_process_trains_cannot_be_resumed(tmp_path, monkeypatch):
+    run = tmp_path / "killed"
+    with monkeypatch.context() as patch:
+        kill_at_update(patch, 2)
+        invoke("train", ENV, "--steps", 96, "--checkpoint-every", 32, *TINY, "--out", run)
+    with RunFolder(run).training_lock():  # as another training of it would hold
+        result = invoke("train", "--resume", run)
+        assert result.exit_code == 2 and "is being trained by another process" in result.output
+    result = invoke("train", "--resume", run)
+    assert result.exit_code == 0, result.output
 
 
 def test_resume_until_trains_a_killed_run_to_another_step_count(tmp_path, monkeypatch):

@@ -16,9 +16,12 @@ JSON files hold no paths but ones relative to the run folder.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +76,22 @@ class RunFolder:
             raise RunError(f"{self.path} is not an empty folder; choose a new one, or resume a run with --resume")
         self.path.mkdir(parents=True, exist_ok=True)
         _write_json(self.config_file, {"config": config.to_json(), "versions": package_versions()})
+
+    @contextmanager
+    def training_lock(self) -> Iterator[None]:
+        """Holds an exclusive lock on the folder while this process trains in it; ``RunError`` if
+        another process holds it (two trainings of one folder would overwrite each other's files)."""
+        if not self.path.is_dir():
+            raise RunError(f"{self.path} is not a run folder: it has no {self.config_file.name}")
+        folder = os.open(self.path, os.O_RDONLY)
+        try:
+            try:
+                fcntl.flock(folder, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise RunError(f"{self.path} is being trained by another process") from None
+            yield
+        finally:
+            os.close(folder)
 
     def set_aside_finished(self) -> Path:
         """Moves the finished run's model, summary and evaluation into ``finished_at_<steps>/``, with a

@@ -64,9 +64,18 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
     its last checkpoint (``config`` is then read from the folder; ``until`` changes the env steps it
     trains in all, recorded in its ``config.json``; a finished run trains on to ``until`` from its
     last checkpoint, its model and evaluation moved to ``finished_at_<steps>/``). Returns the
-    trained model."""
+    trained model. While it trains, no other process can train in the same folder."""
     run = RunFolder(out)
     source = None  # the solved run a fork starts from
+    if not resume:
+        if config.fork_from is not None:
+            source = _fork_source(config)
+        run.create(config)
+    with run.training_lock():
+        return _train(run, config, source, resume, progress_bar, until)
+
+
+def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, progress_bar: bool, until: int | None):
     if resume:
         config = run.read_config()
         if run.model_file.is_file() and until is not None and until > config.steps:
@@ -81,9 +90,6 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
             run.set_steps(until)
             config = run.read_config()
     else:
-        if config.fork_from is not None:
-            source = _fork_source(config)
-        run.create(config)
         state = {"num_timesteps": 0}
     state.setdefault("stage", 0)
     state.setdefault("stages_passed_at", [])
