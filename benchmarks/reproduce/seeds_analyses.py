@@ -129,25 +129,25 @@ def obstacle_cells(analyses: list[dict]) -> list[str]:
     return [cell(decided), cell(perceived), per_seed]
 
 
-def door_cells(analyses: list[dict]) -> list[str]:
+def paired_cells(analyses: list[dict], first: str, second: str) -> list[str]:
+    """For each pairing, ``first / second`` as means over seeds, then per seed."""
     columns = []
     for when in ("decided_in", "perceived"):
-        doors = [a[when]["observe_rate_at_or_next_to_doors"] for a in analyses]
-        rooms = [a[when]["observe_rate_inside_rooms"] for a in analyses]
-        columns.append(f"{np.mean(doors):.2f} / {np.mean(rooms):.2f} (per seed: "
-                       + ", ".join(f"{d:.2f} / {r:.2f}" for d, r in zip(doors, rooms)) + ")")
+        a = [analysis[when][first] for analysis in analyses]
+        b = [analysis[when][second] for analysis in analyses]
+        columns.append(f"{np.mean(a):.2f} / {np.mean(b):.2f} (per seed: "
+                       + ", ".join(f"{x:.2f} / {y:.2f}" for x, y in zip(a, b)) + ")")
     return columns
 
 
+def door_cells(analyses: list[dict]) -> list[str]:
+    return paired_cells(analyses, "observe_rate_at_or_next_to_doors", "observe_rate_inside_rooms")
+
+
 def monster_cells(analyses: list[dict]) -> list[str]:
-    columns = []
-    for when in ("decided_in", "perceived"):
-        seen = [a[when]["prediction_rate_in_view"] for a in analyses]
-        none = [a[when]["prediction_rate_none_in_view"] for a in analyses]
-        columns.append(f"{np.mean(seen):.2f} / {np.mean(none):.2f} (per seed: "
-                       + ", ".join(f"{s:.2f} / {n:.2f}" for s, n in zip(seen, none)) + ")")
     share = np.mean([a["decided_in"]["share_in_view"] for a in analyses])
-    return [f"{share:.2f}", *columns, cell([a["decided_in"]["pearson_distance_vs_predict"] for a in analyses])]
+    return [f"{share:.2f}", *paired_cells(analyses, "prediction_rate_in_view", "prediction_rate_none_in_view"),
+            cell([a["decided_in"]["pearson_distance_vs_predict"] for a in analyses])]
 
 
 def main() -> None:

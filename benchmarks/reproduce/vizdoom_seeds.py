@@ -30,7 +30,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from opcost_gym.experiment import RunFolder, read_traces  # noqa: E402
 from opcost_gym.experiment.seeds import interval_text, over_seeds  # noqa: E402
-from seeds_table import energy_saved  # noqa: E402
+from seeds_table import energy_saved, last_logged  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "vizdoom_seeds"
 BASES = {"base": "today's settings", "base_grey60x80": "grey 60x80, 2 epochs, 16 envs, subprocesses",
@@ -75,21 +75,19 @@ def fork_table() -> list[str]:
         runs = [run for run in sorted(group.glob("seed*")) if RunFolder(run).traces_file.is_file()]
         if not runs:
             continue
-        seeds = [RunFolder(run).read_config().seed for run in runs]
+        configs = [RunFolder(run).read_config() for run in runs]
+        reports = [RunFolder(run).read_eval() for run in runs]
+        seeds = [config.seed for config in configs]
         fork_kills = [mean_kills(run) for run in runs]
         shares = [k / base[seed] for k, seed in zip(fork_kills, seeds)]
-        folders = [RunFolder(run) for run in runs]
-        rates = [folder.read_eval()["prediction_rate"]["mean"] for folder in folders]
-        saved = [energy_saved(folder.read_eval(), folder.read_config().k) for folder in folders]
-        steps = folders[0].read_config().steps
-        minutes = sum(folder.read_summary()["train_seconds"] for folder in folders) / 60 / len(folders)
-        lams = []
-        for run in runs:
-            with open(run / "progress.csv", newline="") as file:
-                lams.append([row["opcost/lam"] for row in csv.DictReader(file) if row.get("opcost/lam")][-1])
+        rates = [report["prediction_rate"]["mean"] for report in reports]
+        saved = [energy_saved(report, config.k) for report, config in zip(reports, configs)]
+        steps = configs[0].steps
+        minutes = sum(RunFolder(run).read_summary()["train_seconds"] for run in runs) / 60 / len(runs)
+        lams = [last_logged(run, "opcost/lam") for run in runs]
         per_seed = ", ".join(f"{seed}: {k:.2f} @ {r:.2f} ({base[seed]:.2f})" for seed, k, r in zip(seeds, fork_kills, rates))
         lines.append(f"| {group.name} | {len(runs)} | {stats(shares)} | {stats(rates)} | {stats(saved)} | {per_seed} | "
-                     f"{', '.join(f'{float(lam):.3f}' for lam in lams)} | {steps / 1000:.0f}k ({steps * FRAME_SKIP / 1e6:.1f}M) | "
+                     f"{', '.join(f'{lam:.3f}' for lam in lams)} | {steps / 1000:.0f}k ({steps * FRAME_SKIP / 1e6:.1f}M) | "
                      f"{minutes:.0f} |")
     return lines
 
@@ -119,8 +117,9 @@ def main() -> None:
     for name, run in ((name, run) for name in BASES for base in runs[name]
                       for run in [*sorted(base.glob("finished_at_*")), base]):
         folder = RunFolder(run)
-        steps = folder.read_summary()["num_timesteps"] if folder.summary_file.is_file() else curve(run)[0][-1]
-        rolling = f"{curve(run)[1][-1]:.2f}" if list(run.glob("progress*.csv")) else ""
+        logged_steps, logged_kills = curve(run)  # none in a finished_at_* folder: its logs stay with the run
+        steps = folder.read_summary()["num_timesteps"] if folder.summary_file.is_file() else logged_steps[-1]
+        rolling = f"{logged_kills[-1]:.2f}" if logged_kills else ""
         cells = [BASES[name], str(run.relative_to(RESULTS / name)), f"{steps / 1000:.0f}k", f"{steps * FRAME_SKIP / 1e6:.2f}M",
                  rolling]
         if folder.traces_file.is_file():

@@ -40,11 +40,12 @@ def _conv_stack(channels: int, height: int, width: int,
                 layers: tuple[tuple[int, int, int], ...]) -> tuple[nn.Module, int]:
     """ReLU convolutions of ``(out_channels, kernel, stride)`` each, flattened, and the output size."""
     modules: list[nn.Module] = []
+    in_channels = channels
     for out_channels, kernel, stride in layers:
-        modules += [nn.Conv2d(channels, out_channels, kernel, stride=stride), nn.ReLU()]
-        channels = out_channels
+        modules += [nn.Conv2d(in_channels, out_channels, kernel, stride=stride), nn.ReLU()]
+        in_channels = out_channels
     net = nn.Sequential(*modules, nn.Flatten())
-    return net, _output_size(net, modules[0].in_channels, height, width)
+    return net, _output_size(net, channels, height, width)
 
 
 def nature_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
@@ -78,7 +79,8 @@ class PerceptionEncoder(nn.Module):
 
     Each key gets an encoder chosen from its space: a 3-D ``Box`` no larger than 16 a side is a
     MiniGrid grid (``grid_cnn`` on raw ids), a larger one is pixels (``nature_cnn`` on values / 255,
-    or ``small_pixel_cnn`` where a side is under 36), anything else is flattened (Discrete and MultiDiscrete one-hot) through a 64-unit MLP.
+    or ``small_pixel_cnn`` where a side is under 36), anything else is flattened (Discrete and
+    MultiDiscrete one-hot) through a 64-unit MLP.
     """
 
     def __init__(self, observation_space: spaces.Dict, keys: list[str], latent_dim: int):
