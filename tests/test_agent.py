@@ -15,6 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import opcost_gym
 from opcost_gym import OpCostWrapper
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
+from opcost_gym.sb3.policy import run_in_segments
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer, gae
 from tests.envs import TickEnv
 
@@ -115,34 +116,63 @@ def test_sequences_unroll_in_order():
     th.testing.assert_close(last[0, 0], h2[0])
 
 
-def test_unroll_matches_a_step_by_step_recursion_in_values_and_gradients():
-    policy = make_policy()
+@pytest.mark.parametrize("update_rule", ["replace", "fused"])
+@pytest.mark.parametrize("observe_probability", [0.1, 0.5, 1.0])  # long predicted runs, short ones, none
+def test_unroll_matches_a_step_by_step_recursion_in_values_and_gradients(update_rule, observe_probability):
+    policy = make_policy(update_rule=update_rule)
     generator = th.Generator().manual_seed(1)
-    n_seq, steps = 3, 7
-    observed = (th.rand(n_seq * steps, generator=generator) < 0.5).float().tolist()
+    n_seq, steps = 3, 9
+    observed = (th.rand(n_seq * steps, generator=generator) < observe_probability).float().tolist()
     obs = batch(observed, th.randint(0, 3, (n_seq * steps,), generator=generator).tolist(), tick=(1.0, 2.0, 5.0))
-    starts = (th.rand(n_seq * steps, generator=generator) < 0.2).float()
+    starts = (th.rand(n_seq * steps, generator=generator) < 0.2).float()  # on predicted rows too
     hidden = th.randn(1, n_seq, 8, generator=generator)
-    latent, last, _ = policy.unroll(obs, hidden, starts)
-    fast_grads = th.autograd.grad(latent.square().sum(), list(policy.parameters()), allow_unused=True)
+    latent, last, loss = policy.unroll(obs, hidden, starts)
+    fast_grads = th.autograd.grad(latent.square().sum() + loss, list(policy.parameters()), allow_unused=True)
 
-    rows = []
+    rows, errors = [], []
     for seq in range(n_seq):
         h = hidden[0, seq : seq + 1]
         for row in range(seq * steps, (seq + 1) * steps):
             h = th.zeros_like(h) if starts[row] else h
-            predicted = policy.predictor(predictor_input(int(obs["prev_action"][row]), int(obs["op"][row])), h)
-            h = policy.encoder({"obs": obs["obs"][row : row + 1]}) if observed[row] else predicted
+            timing = predictor_input(int(obs["prev_action"][row]), int(obs["op"][row]))
+            z = policy.encoder({"obs": obs["obs"][row : row + 1]}) if observed[row] else th.zeros_like(h)
+            predicted = policy.predictor(timing if update_rule == "replace" else th.cat([z, timing], 1), h)
+            if update_rule == "replace" and observed[row] and not starts[row]:
+                errors.append(((predicted - z.detach()) ** 2).mean())
+            h = z if update_rule == "replace" and observed[row] else predicted
             rows.append(h)
     expected = th.cat(rows)
-    plain_grads = th.autograd.grad(expected.square().sum(), list(policy.parameters()), allow_unused=True)
+    expected_loss = th.stack(errors).mean() if errors else th.zeros(())
+    plain_grads = th.autograd.grad(expected.square().sum() + expected_loss, list(policy.parameters()), allow_unused=True)
     th.testing.assert_close(latent, expected)
     th.testing.assert_close(last[0], expected[steps - 1 :: steps])
+    th.testing.assert_close(loss, expected_loss)
     for fast, plain in zip(fast_grads, plain_grads):
         if plain is None:
             assert fast is None or not fast.any()
         else:
             th.testing.assert_close(fast, plain)
+
+
+def test_segments_run_longest_first_and_as_one_call_where_every_row_starts():
+    cell = th.nn.GRUCell(2, 3)
+    inputs, initial = th.randn(6, 2), th.randn(6, 3)
+    widths = []
+    cell.register_forward_hook(lambda module, args, output: widths.append(output.shape[0]))
+    with th.no_grad():
+        every_row = run_in_segments(cell, inputs, initial, th.ones(6, dtype=th.bool))
+        assert widths == [6]
+        starts = th.tensor([True, False, False, True, True, False])  # segments of 3, 1 and 2 rows
+        outputs = run_in_segments(cell, inputs, initial, starts)
+        assert widths == [6, 3, 2, 1]  # the segments at each position
+        th.testing.assert_close(every_row, cell(inputs, initial))
+        expected = []
+        for first, length in ((0, 3), (3, 1), (4, 2)):
+            h = initial[first : first + 1]
+            for row in range(first, first + length):
+                h = cell(inputs[row : row + 1], h)
+                expected.append(h)
+        th.testing.assert_close(outputs, th.cat(expected))
 
 
 def test_fused_rule_passes_observations_through_the_cell():

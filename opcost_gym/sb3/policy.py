@@ -51,6 +51,33 @@ class StreamOutputs(NamedTuple):
     prediction_loss: th.Tensor
 
 
+def run_in_segments(cell: nn.GRUCell, inputs: th.Tensor, initial: th.Tensor, starts: th.Tensor) -> th.Tensor:
+    """The cell's output on every row of sequence-major ``inputs`` ``(rows, d)``, where each row reads the
+    state the row before it gave, and a row where ``starts`` (``(rows,)``, bool; set on each sequence's
+    first row) reads its ``initial`` state ``(rows, H)`` instead.
+
+    The rows between two starts are a segment. The cell runs once per position within a segment, on
+    every segment that long (longest first, as in a ``PackedSequence``), so the loop is as long as the
+    longest segment rather than the sequence; where every row starts, it is a single call.
+    """
+    if bool(starts.all()):
+        return cell(inputs, initial)
+    segment = th.cumsum(starts.long(), 0) - 1
+    start_rows = starts.nonzero(as_tuple=True)[0]
+    position = th.arange(len(inputs), device=inputs.device) - start_rows[segment]
+    lengths = th.bincount(segment)
+    rank = th.empty_like(lengths)
+    rank[th.argsort(lengths, descending=True, stable=True)] = th.arange(len(lengths), device=inputs.device)
+    packed = th.argsort(position * len(lengths) + rank[segment])  # by position, then by rank
+    h = initial[start_rows[th.argsort(rank)]]
+    outputs, offset = [], 0
+    for width in th.bincount(position).tolist():  # segments still running at this position
+        h = cell(inputs[packed[offset:offset + width]], h[:width])
+        outputs.append(h)
+        offset += width
+    return th.cat(outputs)[th.argsort(packed)]
+
+
 class OpCostPolicy(RecurrentActorCriticPolicy):
     """The paper's agent: an encoder ``phi``, a predictor ``f(h, a)``, a gate, an actor and critics.
 
@@ -205,26 +232,22 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         timing = [preprocess_obs(obs[key], self.observation_space[key]).reshape(rows, -1) for key in self.timing_keys]
         cell_input = th.cat(timing if self.update_rule == "replace" else [z, *timing], dim=1)
 
-        def by_step(x: th.Tensor) -> th.Tensor:  # (n_seq * steps, d) -> (steps, n_seq, d)
-            return x.reshape(n_seq, steps, -1).transpose(0, 1)
+        keep = 1.0 - episode_starts.float().reshape(-1, 1)
+        previous = th.cat([hidden[0].unsqueeze(1), z.reshape(n_seq, steps, -1)[:, :-1]], dim=1).reshape(rows, -1)
+        first_step = th.arange(rows, device=observed.device) % steps == 0
+        starts = first_step | (keep[:, 0] == 0)
+        if self.update_rule == "replace":  # an observed row's successor starts from the encoding
+            starts |= th.cat([observed.new_zeros(1), observed[:-1, 0]]) > 0
+        # the predictor's output on every row, from h_{t-1} (0 after an episode start)
+        predicted_all = run_in_segments(self.predictor, cell_input, keep * previous, starts)
+        if self.update_rule == "replace":  # h = observed * z + (1 - observed) * predicted
+            latent = th.addcmul(observed * z, 1.0 - observed, predicted_all)
+        else:
+            latent = predicted_all
+        h = latent.reshape(n_seq, steps, -1)[:, -1]
 
-        cell_input, observed_steps = by_step(cell_input), by_step(observed)
-        keep = 1.0 - by_step(episode_starts.float().reshape(-1, 1))
-        replace = self.update_rule == "replace"
-        # the replace rule as h = observed * z + (1 - observed) * predicted, one op a step
-        encoded, not_observed = by_step(observed * z), 1.0 - observed_steps
-        h = hidden[0]
-        outputs, predictions = [], []
-        for t in range(steps):
-            predicted = self.predictor(cell_input[t], h * keep[t])
-            h = th.addcmul(encoded[t], not_observed[t], predicted) if replace else predicted
-            outputs.append(h)
-            predictions.append(predicted)
-        latent = th.stack(outputs).transpose(0, 1).reshape(rows, self.hidden_size)
-
-        target_rows = (observed_steps * keep).transpose(0, 1).reshape(rows)
+        target_rows = (observed * keep).reshape(rows)
         if self.update_rule == "replace" and target_rows.sum() > 0:
-            predicted_all = th.stack(predictions).transpose(0, 1).reshape(rows, self.hidden_size)
             error = ((predicted_all - z.detach()) ** 2).mean(dim=1)
             prediction_loss = (error * target_rows).sum() / target_rows.sum()
         else:
