@@ -32,6 +32,7 @@ SETTINGS = {
     "16 envs, n_steps 64": {"n_envs": 16, "n_steps": 64},
     "envs in subprocesses": {"subprocess": True},
     "envs in subprocesses, 2 torch threads": {"subprocess": True, "threads": 2},
+    "grey, 16 envs, subprocesses": {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True},
     "grey, 2 epochs, batch 1024, 16 envs, subprocesses":
         {"grey": True, "n_epochs": 2, "batch_size": 1024, "n_envs": 16, "n_steps": 64, "subprocess": True},
     "grey 30x40, 16 envs, subprocesses":

@@ -232,14 +232,16 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         timing = [preprocess_obs(obs[key], self.observation_space[key]).reshape(rows, -1) for key in self.timing_keys]
         cell_input = th.cat(timing if self.update_rule == "replace" else [z, *timing], dim=1)
 
-        keep = 1.0 - episode_starts.float().reshape(-1, 1)
-        previous = th.cat([hidden[0].unsqueeze(1), z.reshape(n_seq, steps, -1)[:, :-1]], dim=1).reshape(rows, -1)
-        first_step = th.arange(rows, device=observed.device) % steps == 0
-        starts = first_step | (keep[:, 0] == 0)
-        if self.update_rule == "replace":  # an observed row's successor starts from the encoding
-            starts |= th.cat([observed.new_zeros(1), observed[:-1, 0]]) > 0
         # the predictor's output on every row, from h_{t-1} (0 after an episode start)
-        predicted_all = run_in_segments(self.predictor, cell_input, keep * previous, starts)
+        keep = 1.0 - episode_starts.float().reshape(-1, 1)
+        if steps == 1:  # a rollout step
+            predicted_all = self.predictor(cell_input, keep * hidden[0])
+        else:
+            previous = th.cat([hidden[0].unsqueeze(1), z.reshape(n_seq, steps, -1)[:, :-1]], dim=1).reshape(rows, -1)
+            starts = (th.arange(rows, device=observed.device) % steps == 0) | (keep[:, 0] == 0)
+            if self.update_rule == "replace":  # an observed row's successor starts from the encoding
+                starts |= th.cat([observed.new_zeros(1), observed[:-1, 0]]) > 0
+            predicted_all = run_in_segments(self.predictor, cell_input, keep * previous, starts)
         if self.update_rule == "replace":  # h = observed * z + (1 - observed) * predicted
             latent = th.addcmul(observed * z, 1.0 - observed, predicted_all)
         else:
