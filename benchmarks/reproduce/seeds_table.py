@@ -29,7 +29,7 @@ RANDOM_DELAY = RESULTS / "dynamic_obstacles_random_delay"
 MULTIROOM = RESULTS / "multiroom_seeds"
 MULTIROOM_BASES = ("n4s5_base_450k", "n6s6_base", "n6s6_free_gate_1200k", "n6_free_gate")
 MULTIROOM_FORKS = ("n4s5_forks", "n6s6_forks", "n6_forks")
-BASES = ("free_gate", "hold_gate", "base_held", "base_held_predloss", "base_sequence_minibatches")
+BASES = ("free_gate", "hold_gate", "base_held", "base_held_predloss", "base_sequence_minibatches", "base_segments")
 FORKS = ("forks_predloss", "forks_held")
 
 
