@@ -3,8 +3,9 @@ trade-offs forked from them against the random gate at the same rate.
 
 Each seed trains ``OpCost-Vizdoom-DefendCenter-v1`` (the gate held at observe, 8 envs, ``n_steps``
 128, batch 256, learning rate 2.5e-4; ``results/vizdoom_seeds/base/lam0_seed<S>``), and with the
-speed levers of ``benchmarks/vizdoom_speed.py``: a grey screen, 16 envs of ``n_steps`` 64 in
-subprocesses, 2 epochs, at 60x80 (``base_grey60x80``) and at 30x40 (``base_fast``). The figure shows
+speed levers of ``benchmarks/vizdoom_speed.py``: a grey screen and 16 envs of ``n_steps`` 64 in
+subprocesses, at 60x80 (``base_grey60x80_4epochs``) and at 30x40 (``base_fast_4epochs``), each also
+with 2 epochs instead of 4 (``base_grey60x80``, ``base_fast``). The figure shows
 the rolling mean over 100 episodes of the return plus one against env steps and frames (4 a step):
 the kills of an episode where it ends in the agent's death, as every episode here does once it
 lasts less than the game's 2100 tics. The table adds, for each evaluated seed, the kills an episode
@@ -33,8 +34,11 @@ from opcost_gym.experiment.seeds import interval_text, over_seeds  # noqa: E402
 from seeds_table import energy_saved, last_logged  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "vizdoom_seeds"
-BASES = {"base": "today's settings", "base_grey60x80": "grey 60x80, 2 epochs, 16 envs, subprocesses",
+BASES = {"base": "today's settings", "base_grey60x80_4epochs": "grey 60x80, 16 envs, subprocesses",
+         "base_grey60x80": "grey 60x80, 2 epochs, 16 envs, subprocesses",
+         "base_fast_4epochs": "grey 30x40, 16 envs, subprocesses",
          "base_fast": "grey 30x40, 2 epochs, 16 envs, subprocesses"}
+FIRST_KILLS = 10  # the base table gives the step at which the rolling kills first reach this
 FRAME_SKIP = 4
 
 
@@ -96,11 +100,11 @@ def main() -> None:
     argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     runs = {name: sorted(path.parent for path in (RESULTS / name).glob("lam0_seed*/config.json")) for name in BASES}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for (name, settings), style in zip(BASES.items(), ("-", "--", ":")):
+    for (name, settings), style in zip(BASES.items(), ("-", "--", ":", "-.", (0, (1, 4)))):
         for run, colour in zip(runs[name], ("C0", "C1", "C2")):
             steps, values = curve(run)
             for ax, scale in zip(axes, (1, FRAME_SKIP)):
-                ax.plot([s * scale for s in steps], values, style, color=colour, label=f"{run.name}, {settings}")
+                ax.plot([s * scale for s in steps], values, linestyle=style, color=colour, label=f"{run.name}, {settings}")
     for ax, label in zip(axes, ("env steps", "frames")):
         ax.set_xlabel(label)
         ax.set_ylabel("kills an episode (return + 1, rolling mean of 100)")
@@ -111,17 +115,18 @@ def main() -> None:
     figure = RESULTS / "base_learning_curves.png"
     fig.savefig(figure, dpi=100)
     print(f"wrote {figure}")
-    print("| settings | seed | env steps | frames | last rolling return + 1 | evaluation: episodes, kills an episode (range) | "
-          "train min |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"| settings | seed | env steps | frames | last rolling return + 1 | rolling {FIRST_KILLS} kills first at | "
+          "evaluation: episodes, kills an episode (range) | train min |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, run in ((name, run) for name in BASES for base in runs[name]
                       for run in [*sorted(base.glob("finished_at_*")), base]):
         folder = RunFolder(run)
         logged_steps, logged_kills = curve(run)  # none in a finished_at_* folder: its logs stay with the run
         steps = folder.read_summary()["num_timesteps"] if folder.summary_file.is_file() else logged_steps[-1]
         rolling = f"{logged_kills[-1]:.2f}" if logged_kills else ""
+        reached = [step for step, value in zip(logged_steps, logged_kills) if value >= FIRST_KILLS]
         cells = [BASES[name], str(run.relative_to(RESULTS / name)), f"{steps / 1000:.0f}k", f"{steps * FRAME_SKIP / 1e6:.2f}M",
-                 rolling]
+                 rolling, f"{reached[0] / 1000:.0f}k" if reached else ("never" if logged_kills else "")]
         if folder.traces_file.is_file():
             episode_kills = kills(run)
             cells.append(f"{len(episode_kills)}, {sum(episode_kills) / len(episode_kills):.2f} "
