@@ -3,6 +3,7 @@
 import minigrid  # noqa: F401  (registers the MiniGrid ids)
 import numpy as np
 import pytest
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 import opcost_gym
@@ -36,23 +37,41 @@ def test_bonus_after_success_teaches_prediction_where_it_suffices():
     assert prediction_rate >= 0.5
 
 
+class PeakLam(BaseCallback):
+    """The highest ``lam`` a schedule set, read at each rollout's end."""
+
+    def __init__(self, schedule: ConstrainedLam):
+        super().__init__()
+        self.schedule = schedule
+        self.lam = 0.0
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.lam = max(self.lam, self.schedule.lam)
+
+
 @pytest.mark.slow
 def test_target_prediction_settles_lam_at_the_budget():
-    # The gate starts at an even choice, and on Empty-5x5 the route needs no look after the first
-    # observation: dual ascent must raise lam until the agent predicts 0.95 of its steps. The budget is
-    # a floor: predicting more is free here, so the rate may settle above it once lam is back at 0.
+    # The gate starts at an even choice (prediction rate about 0.5); on Empty-5x5, one fixed layout,
+    # the trained agents keep one look an episode and predict the rest, 0.8 of the steps (seeds 0
+    # and 1 on the development machine; lam went past 0.14, then back to about 0). Dual ascent must
+    # raise lam until the agent predicts the budget of 0.75. The budget is a floor: predicting more
+    # is free here, so the rate may settle above it once lam is back at 0.
     env_id = "MiniGrid-Empty-5x5-v0"
     env = make_vec_env(lambda: opcost_gym.make(env_id, cost_form="charge"), n_envs=8, seed=0)
     model = OpCostPPO(OpCostPolicy, env, n_steps=64, batch_size=256, learning_rate=5e-4, seed=0,
                       policy_kwargs=dict(hidden_size=64))
-    schedule = ConstrainedLam(target_prediction=0.95, lam_lr=0.2, after_success=0.9, window=50)
-    model.learn(60_000, callback=[schedule, OpCostMetrics()])
-    assert schedule.switched_at is not None
+    schedule = ConstrainedLam(target_prediction=0.75, lam_lr=0.2, after_success=0.9, window=50)
+    peak = PeakLam(schedule)
+    model.learn(60_000, callback=[schedule, OpCostMetrics(), peak])
+    assert schedule.switched_at is not None and peak.lam >= 0.05  # lam did rise
     rolling = float(np.mean(schedule.measured))
     success, _ = evaluate(model, env_id)
-    print(f"switched on at step {schedule.switched_at}: lam {schedule.lam:.3f}, rolling prediction rate "
+    print(f"switched on at step {schedule.switched_at}: lam {schedule.lam:.3f} (peak {peak.lam:.3f}), rolling prediction rate "
           f"{rolling:.2f}, success {success:.2f}")
-    assert rolling >= 0.95 - 0.03
+    assert rolling >= 0.75 - 0.03
     assert success >= 0.9
 
 

@@ -10,7 +10,7 @@ the rolling mean over 100 episodes of the return plus one against env steps and 
 the kills of an episode where it ends in the agent's death, as every episode here does once it
 lasts less than the game's 2100 tics. The table adds, for each evaluated seed, the kills an episode
 (its positive rewards) over the evaluation's episodes, from its traces. The forks
-(``results/vizdoom_seeds/forks/<objective>/seed<S>``) are tabulated by their kills as a share of
+(``results/vizdoom_seeds/forks/<objective>/seed<S>``, 100k steps; ``forks_300k``, 300k) are tabulated by their kills as a share of
 their seed's base, their prediction rate and the energy they save, over seeds, with the env steps,
 frames and minutes each seed trained.
 
@@ -69,13 +69,13 @@ def stats(values: list[float]) -> str:
     return f"{s['mean']:.2f} [{interval_text(s)}] · {s['min']:.2f}"
 
 
-def fork_table() -> list[str]:
+def fork_table(forks: Path) -> list[str]:
     base = {RunFolder(run).read_config().seed: mean_kills(run)
             for run in sorted((RESULTS / "base").glob("lam0_seed*")) if RunFolder(run).traces_file.is_file()}
     lines = ["| objective | seeds | kills, share of the base's: mean [95% CI] · lowest | prediction rate: the same | "
              "energy saved: the same | per seed (kills @ prediction, base kills) | final λ, per seed | env steps (frames) | "
              "train min per seed |", "|---|---|---|---|---|---|---|---|---|"]
-    for group in sorted(path for path in (RESULTS / "forks").glob("*") if path.is_dir()):
+    for group in sorted(path for path in forks.glob("*") if path.is_dir()):
         runs = [run for run in sorted(group.glob("seed*")) if RunFolder(run).traces_file.is_file()]
         if not runs:
             continue
@@ -144,8 +144,9 @@ def main() -> None:
             print(f"{settings}, {steps / 1000:.0f}k steps: kills an episode over {len(evaluated)} seeds "
                   f"{stats([mean_kills(run) for run in evaluated])} "
                   f"(mean [95% CI] · lowest), {sum(minutes) / len(minutes):.0f} train min per seed")
-    print()
-    print("\n".join(fork_table()))
+    for forks in sorted(RESULTS.glob("forks*")):
+        print(f"\n{forks.name}:")
+        print("\n".join(fork_table(forks)))
 
 
 if __name__ == "__main__":
