@@ -4,8 +4,11 @@ import csv
 import json
 import re
 import shutil
+import signal
 import struct
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -399,6 +402,44 @@ def test_used_and_corrupted_folders(trained_run, tmp_path):
     (no_model / "checkpoints" / "model.zip").write_bytes(b"truncated")
     result = invoke("eval", no_model)
     assert result.exit_code == 2 and "model.zip is corrupted" in result.output
+
+
+def children_of(pid: int) -> list[int]:
+    children = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # the process ended while we looked
+            continue
+        if int(fields[1]) == pid:
+            children.append(int(stat.parent.name))
+    return children
+
+
+def is_running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="reads processes from /proc")
+def test_a_sweep_stopped_by_sigterm_stops_its_workers(tmp_path):
+    out = tmp_path / "sweep"
+    sweep = subprocess.Popen([sys.executable, "-m", "opcost_gym.cli", "sweep", ENV, "--lam", "0", "--seeds", "2",
+                              "--steps", "10000000", *TINY, "--out", str(out)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not list(out.glob("lam0_seed*/progress.csv")) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    workers = children_of(sweep.pid)
+    assert workers and all(is_running(pid) for pid in workers)
+    sweep.send_signal(signal.SIGTERM)
+    assert sweep.wait(timeout=60) == 128 + signal.SIGTERM
+    deadline = time.monotonic() + 30
+    while any(is_running(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(is_running(pid) for pid in workers)
 
 
 def test_sweep_tabulates_two_lams(tmp_path):

@@ -9,10 +9,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import os
+import signal
 import tempfile
+import threading
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -185,11 +188,33 @@ def _with_absolute_fork(config: TrainConfig) -> TrainConfig:
 
 def _run_locally(jobs, workers: int, bar: tqdm) -> list[tuple[str, str | None]]:
     outcomes = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool, _workers_end_with(pool):
         for future in as_completed([pool.submit(_job, *job) for job in jobs]):
             outcomes.append(future.result())
             bar.update()
     return outcomes
+
+
+@contextlib.contextmanager
+def _workers_end_with(pool: ProcessPoolExecutor):
+    """A sweep stopped by SIGTERM or Ctrl-C stops its workers too, so none trains on unseen (and holds
+    its run folder's lock); their checkpoints let the sweep run again resume them."""
+    handles_sigterm = threading.current_thread() is threading.main_thread()
+    if handles_sigterm:
+        previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        yield
+    except BaseException:
+        for process in list(pool._processes.values()):  # noqa: SLF001 (the executor has no public kill)
+            process.terminate()
+        raise
+    finally:
+        if handles_sigterm:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)
 
 
 def _run_on_ray(ray, jobs, address: str | None, bar: tqdm) -> list[tuple[str, str | None]]:
