@@ -14,6 +14,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import opcost_gym
 from opcost_gym import CategoricalTicks, OpCostWrapper, Pathway
+from opcost_gym.envs.minigrid import MiniGridAdapter, ProgressReward
 from opcost_gym.envs.vizdoom import DownscaleScreen, ScaleGameVariables
 from opcost_gym.experiment.traces import monsters_on_screen
 from tests.envs import SPACE_CASES, SpaceEnv
@@ -141,6 +142,39 @@ def test_sb3_vector_envs(name):
         vec.env_method("set_lam", 0.5)
         assert vec.env_method("get_wrapper_attr", "lam") == [0.5, 0.5]
         vec.close()
+
+
+@pytest.mark.parametrize("make_minigrid", ["dynamic_obstacles", "four_rooms"])  # a fixed goal, a drawn one
+def test_progress_reward_pays_each_cell_nearer_the_goal(make_minigrid):
+    from minigrid.envs import DynamicObstaclesEnv, FourRoomsEnv
+
+    make = {"dynamic_obstacles": lambda: DynamicObstaclesEnv(size=8, n_obstacles=4), "four_rooms": FourRoomsEnv}
+    def distance(env) -> int:  # found afresh on every step
+        grid, (x, y) = env.unwrapped.grid, env.unwrapped.agent_pos
+        goal = [(i % grid.width, i // grid.width) for i, cell in enumerate(grid.grid) if cell and cell.type == "goal"]
+        return abs(int(x) - goal[0][0]) + abs(int(y) - goal[0][1])
+
+    plain, shaped = (MiniGridAdapter(make[make_minigrid]()) for _ in range(2))
+    shaped = ProgressReward(shaped, scale=0.25)
+    actions = np.random.default_rng(3).integers(3, size=400)
+    episodes, moved = 0, 0
+    plain.reset(seed=7)
+    shaped.reset(seed=7)
+    before = distance(shaped)
+    for action in actions:
+        _, reward, terminated, truncated, _ = plain.step(int(action))
+        _, shaped_reward, shaped_terminated, shaped_truncated, _ = shaped.step(int(action))
+        assert (shaped_terminated, shaped_truncated) == (terminated, truncated)
+        now = distance(shaped)
+        assert shaped_reward == pytest.approx(reward + 0.25 * (before - now))
+        moved += before != now
+        before = now
+        if terminated or truncated:
+            episodes += 1
+            plain.reset(seed=7 + episodes)
+            shaped.reset(seed=7 + episodes)
+            before = distance(shaped)
+    assert episodes >= 2 and moved > 0
 
 
 @pytest.mark.parametrize("factor", [0, 3, 5])

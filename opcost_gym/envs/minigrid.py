@@ -22,7 +22,7 @@ from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 from opcost_gym.pathways import Pathway, UniformTicks
 from opcost_gym.wrappers import OpCostWrapper
 
-__all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room", "goal_distance"]
+__all__ = ["MiniGridAdapter", "ProgressReward", "dynamic_obstacles", "multi_room", "goal_position"]
 
 GRID_ID_BOUNDS = np.array([max(OBJECT_TO_IDX.values()), max(COLOR_TO_IDX.values()), max(STATE_TO_IDX.values())])
 
@@ -74,39 +74,44 @@ class MiniGridAdapter(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             minigrid_env.action_space = narrowed
 
 
-def goal_distance(env: gym.Env) -> int:
-    """Manhattan distance from the agent to the goal square of a MiniGrid env."""
+def goal_position(env: gym.Env) -> tuple[int, int]:
+    """The ``(x, y)`` of the goal square of a MiniGrid env."""
     grid = env.unwrapped.grid
-    goal = next(
+    return next(
         (i % grid.width, i // grid.width)
         for i, cell in enumerate(grid.grid)
         if cell is not None and cell.type == "goal"
     )
-    x, y = env.unwrapped.agent_pos
-    return abs(int(x) - goal[0]) + abs(int(y) - goal[1])
 
 
 class ProgressReward(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Adds ``scale`` for every cell the agent gets nearer the goal (and takes it off for every cell
-    farther), so an episode's shaping sums to ``scale * (start distance - end distance)``."""
+    farther), in Manhattan distance to the goal square found at reset, so an episode's shaping sums
+    to ``scale * (start distance - end distance)``."""
 
     def __init__(self, env: gym.Env, scale: float = 0.1):
         gym.utils.RecordConstructorArgs.__init__(self, scale=scale)
         gym.Wrapper.__init__(self, env)
         self.scale = float(scale)
+        self._goal = (0, 0)
         self._distance = 0
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._distance = goal_distance(self.env)
+        self._goal = goal_position(self.env)
+        self._distance = self._goal_distance()
         return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        distance = goal_distance(self.env)
+        distance = self._goal_distance()
         reward = float(reward) + self.scale * (self._distance - distance)
         self._distance = distance
         return obs, reward, terminated, truncated, info
+
+    def _goal_distance(self) -> int:
+        x, y = self.env.unwrapped.agent_pos
+        return abs(int(x) - self._goal[0]) + abs(int(y) - self._goal[1])
 
 
 def dynamic_obstacles(
