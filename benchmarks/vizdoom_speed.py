@@ -5,6 +5,7 @@ Every setting trains ``OpCostPPO`` (gate held at observe, so the encoder runs on
 one process, and each prints its median steps/s and its ratio to today's settings.
 
     python benchmarks/vizdoom_speed.py --rounds 2 --steps 4096
+    python benchmarks/vizdoom_speed.py --only "grey, 16 envs, subprocesses"   # one setting beside today's
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ SETTINGS = {
     "envs in subprocesses": {"subprocess": True},
     "envs in subprocesses, 2 torch threads": {"subprocess": True, "threads": 2},
     "grey, 16 envs, subprocesses": {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True},
+    "grey, 16 envs, subprocesses, 2 torch threads":
+        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "threads": 2},
     "grey, 2 epochs, batch 1024, 16 envs, subprocesses":
         {"grey": True, "n_epochs": 2, "batch_size": 1024, "n_envs": 16, "n_steps": 64, "subprocess": True},
     "grey 30x40, 16 envs, subprocesses":
@@ -61,11 +64,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--steps", type=int, default=4096, help="env steps timed per setting and round")
+    parser.add_argument("--only", nargs="+", metavar="SETTING",
+                        help="time only these settings (by name, as printed), beside today's")
     args = parser.parse_args()
-    rates: dict[str, list[float]] = {name: [] for name in SETTINGS}
+    names = list(SETTINGS)
+    if args.only:
+        unknown = sorted(set(args.only) - set(names))
+        if unknown:
+            parser.error(f"unknown settings {unknown}; the settings are {names}")
+        names = [names[0], *(name for name in names[1:] if name in args.only)]
+    rates: dict[str, list[float]] = {name: [] for name in names}
     for _ in range(args.rounds):
-        for name, setting in SETTINGS.items():
-            rates[name].append(steps_per_second(setting, args.steps))
+        for name in names:
+            rates[name].append(steps_per_second(SETTINGS[name], args.steps))
     print(f"env={ENV_ID} rounds={args.rounds} steps={args.steps} gate held at observe")
     baseline = statistics.median(next(iter(rates.values())))
     print(f"{'setting':70s} {'steps/s':>8s} {'ratio':>6s}")
