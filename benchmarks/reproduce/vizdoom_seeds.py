@@ -10,9 +10,9 @@ the rolling mean over 100 episodes of the return plus one against env steps and 
 the kills of an episode where it ends in the agent's death, as every episode here does once it
 lasts less than the game's 2100 tics. The table adds, for each evaluated seed, the kills an episode
 (its positive rewards) over the evaluation's episodes, from its traces. The forks
-(``results/vizdoom_seeds/forks/<objective>/seed<S>``, 100k steps; ``forks_300k``, 300k) are tabulated by their kills as a share of
-their seed's base, their prediction rate and the energy they save, over seeds, with the env steps,
-frames and minutes each seed trained.
+(``results/vizdoom_seeds/forks/<objective>/seed<S>``, 100k steps; ``forks_300k``, 300k) are
+tabulated by their kills as a share of their seed's base, their prediction rate and the energy
+they save, over seeds, with the env steps, frames and minutes each seed trained.
 
     python benchmarks/reproduce/vizdoom_seeds.py
 """
