@@ -9,12 +9,13 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env, data_equivalence
+from minigrid.minigrid_env import MiniGridEnv
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import opcost_gym
 from opcost_gym import CategoricalTicks, OpCostWrapper, Pathway
-from opcost_gym.envs.minigrid import MiniGridAdapter, ProgressReward
+from opcost_gym.envs.minigrid import FastAgentView, MiniGridAdapter, ProgressReward, agent_view
 from opcost_gym.envs.vizdoom import DownscaleScreen, ScaleGameVariables
 from opcost_gym.experiment.traces import monsters_on_screen
 from tests.envs import SPACE_CASES, SpaceEnv
@@ -175,6 +176,52 @@ def test_progress_reward_pays_each_cell_nearer_the_goal(make_minigrid):
             shaped.reset(seed=7 + episodes)
             before = distance(shaped)
     assert episodes >= 2 and moved > 0
+
+
+@pytest.mark.parametrize(
+    "minigrid_env",
+    [
+        "dynamic_obstacles",  # sees through walls
+        "multi_room",  # walls and closed doors hide what is behind them
+        "door_key",  # the agent carries the key it picked up
+        "door_key_view_5",  # a smaller view
+    ],
+)
+def test_fast_agent_view_gives_minigrids_observation(minigrid_env):
+    from minigrid.envs import DoorKeyEnv, DynamicObstaclesEnv, MultiRoomEnv
+
+    make = {
+        "dynamic_obstacles": lambda: DynamicObstaclesEnv(size=8, n_obstacles=4),
+        "multi_room": lambda: MultiRoomEnv(minNumRooms=6, maxNumRooms=6, maxRoomSize=10),
+        "door_key": lambda: DoorKeyEnv(size=6),
+        "door_key_view_5": lambda: DoorKeyEnv(size=8, agent_view_size=5),
+    }[minigrid_env]
+    env = make()
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).integers(env.action_space.n, size=3000)
+    states = set()
+    for step, action in enumerate(actions):
+        expected = env.gen_obs()["image"]
+        np.testing.assert_array_equal(agent_view(env), expected, err_msg=f"step {step}")
+        states.add((env.agent_dir, env.carrying is not None, bool((expected == 0).all(axis=2).any())))
+        _, _, terminated, truncated, _ = env.step(int(action))
+        if terminated or truncated:
+            env.reset()
+    assert {direction for direction, _, _ in states} == {0, 1, 2, 3}
+    if minigrid_env.startswith("door_key"):
+        assert any(carrying for _, carrying, _ in states)
+    if minigrid_env != "dynamic_obstacles":
+        assert any(hidden for _, _, hidden in states)
+
+
+@pytest.mark.parametrize("env_id", ["OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", "OpCost-MiniGrid-MultiRoom-N6-v0"])
+def test_registered_minigrid_envs_observe_through_the_fast_view(env_id):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    unwrapped = env.unwrapped
+    assert isinstance(unwrapped, FastAgentView)
+    obs, *_ = env.step([0, 1])
+    np.testing.assert_array_equal(obs["image"], MiniGridEnv.gen_obs(unwrapped)["image"])
 
 
 @pytest.mark.parametrize("factor", [0, 3, 5])
