@@ -1,13 +1,15 @@
 """Training throughput: OpCostPPO + OpCostPolicy against stock RecurrentPPO with its LSTM policy.
 
 Both train on the same env (Dynamic-Obstacles, then ViZDoom pixels) with the same ``n_envs``,
-``n_steps``, batch, epochs and hidden size, in alternating rounds in one process. The baseline's LSTM reads the same perception encoder
-(``PerceptionEncoder``) as a features extractor, so the difference is the recurrence and the
-encoder calls skipped on predicted steps. The OpCost agent's gate starts at an even choice, so
-about half its steps predict; ``--bias-predict`` sets the gate's initial bias toward predicting,
-to see how throughput grows with the prediction rate.
+``n_steps``, batch, epochs and hidden size, in alternating rounds in one process. The ratio is the
+median of the rounds' ratios (each round times both models back to back, so a slower spell of the
+machine falls on both); the rounds' lowest and highest ratios follow it. The baseline's LSTM reads
+the same perception encoder (``PerceptionEncoder``) as a features extractor, so the difference is
+the recurrence and the encoder calls skipped on predicted steps. The OpCost agent's gate starts at
+an even choice, so about half its steps predict; ``--bias-predict`` sets the gate's initial bias
+toward predicting, to see how throughput grows with the prediction rate.
 
-    python benchmarks/train_throughput.py --rounds 3 --steps 4096
+    python benchmarks/train_throughput.py --rounds 5 --steps 4096
     python benchmarks/train_throughput.py --n-envs 16 --n-steps 64 --batch-size 512   # the recipe's settings
 """
 
@@ -87,13 +89,14 @@ def compare(env_id: str, args) -> None:
                 model.policy.reset_counters()
             rates[name].append(timed_learn(model, args.steps))
     opcost, baseline = np.median(rates["opcost"]), np.median(rates["baseline"])
+    ratios = [fast / slow for fast, slow in zip(rates["opcost"], rates["baseline"])]
     policy = models["opcost"].policy
     calls_per_step = policy.encoder_calls / max(policy.rows_seen, 1)
     for model in models.values():
         model.env.close()
     print(f"OpCostPPO + OpCostPolicy      {opcost:8.0f} steps/s")
     print(f"RecurrentPPO + LSTM policy    {baseline:8.0f} steps/s")
-    print(f"ratio                         {opcost / baseline:8.3f}")
+    print(f"ratio                         {np.median(ratios):8.3f}  (rounds {min(ratios):.3f} to {max(ratios):.3f})")
     print(f"encoder calls per step        {calls_per_step:8.3f}  (prediction rate {1 - calls_per_step:.3f}, last round)")
     print(f"wall time                     {time.perf_counter() - start:8.1f} s")
 
@@ -101,7 +104,7 @@ def compare(env_id: str, args) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", nargs="+", default=list(ENV_IDS), help="env ids, each compared in turn")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--steps", type=int, default=4096, help="env steps per round and model")
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--n-steps", type=int, default=128)
