@@ -27,7 +27,7 @@ app = typer.Typer(
 
 DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 DEMO_FORKS = {"target_prediction0.5": {"target_prediction": 0.5}, "min_success0.9": {"min_success": 0.9}}
-JSON_FIELDS = {"env_kwargs": dict, "curriculum": list}
+JSON_FIELDS = {"env_kwargs": dict, "curriculum": list, "pixel_channels": list}
 FLAGS = {"fork_from": "--from"}
 _OPTION_TYPES = {"str": str, "int": int, "float": float, "bool": bool, "float | None": Optional[float],
                  "str | None": Optional[str]}

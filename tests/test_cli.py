@@ -313,6 +313,7 @@ def test_curriculum_stages_override_the_env_kwargs():
         (("train", ENV, "--lam", -1), "lam must be a finite number >= 0"),
         (("train", ENV, "--bonus-after", 2), "bonus_after must be a success rate in [0, 1]"),
         (("train", ENV, "--env-kwargs", "[1]"), "--env-kwargs must be a JSON object, actual value: '[1]'"),
+        (("train", ENV, "--pixel-channels", "16"), "--pixel-channels must be a JSON list, actual value: '16'"),
         (("train", ENV, "--env-kwargs", "{size: 5}"), "--env-kwargs must be a JSON object, actual value: '{size: 5}'"),
         (("train", ENV, "--n-steps", 64, "--batch-size", 100), "batch_size must be a multiple of n_steps (64) or divide it"),
         (("train", ENV, "--threads", 0), "greater than or equal to 1"),
@@ -512,6 +513,9 @@ def test_wilson_interval_for_the_success_rate():
         ("curriculum", [1], "curriculum must be a list of env_kwargs dicts"),
         ("curriculum_after", float("nan"), "curriculum_after must be a finite number"),
         ("bonus_ramp", -1, "bonus_ramp must be an integer >= 0"),
+        ("pixel_channels", [16, 32], "pixel_channels must be a list of 3 integers >= 1"),
+        ("pixel_channels", [16, 32, 0], "pixel_channels must be a list of 3 integers >= 1"),
+        ("pixel_channels", (16, 32, 32), "pixel_channels must be a list of 3 integers >= 1"),
     ],
 )
 def test_train_config_ranges(field, value, message):
@@ -625,6 +629,8 @@ def test_a_fork_starts_from_the_base_policy_with_the_trade_off_on(base_run, tmp_
         (("--from", "{base}", "--bonus-metric", "return", "--bonus-after", 5), "it is not solved (return_ext"),
         (("--from", "{base}", "--bonus-metric", "return"), "on the return: give --bonus-after"),
         (("--from", "{base}", "--bonus-after", 0, "--hidden-size", 32), "its hidden_size differ from this run's"),
+        (("--from", "{base}", "--bonus-after", 0, "--pixel-channels", "[16, 32, 32]"),
+         "its pixel_channels differ from this run's"),
         (("--from", "{base}", "--curriculum", '[{"size": 5}]'), "a fork starts from a solved run: it takes no curriculum"),
     ],
 )

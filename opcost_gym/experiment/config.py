@@ -24,6 +24,7 @@ import opcost_gym
 from opcost_gym.pathways import COST_FORMS
 from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer
+from opcost_gym.sb3.torch_layers import NATURE_CHANNELS
 from opcost_gym.wrappers import RandomGate
 
 __all__ = ["TrainConfig", "make_env", "field_help", "package_versions", "ALGOS"]
@@ -108,6 +109,9 @@ class TrainConfig:
     or a constraint); a ``lam = 0`` run keeps it held. ``opcost-ppo`` only: ignored otherwise."""
     hidden_size: int = 128
     """Size of the recurrent state and of the encoder's latent."""
+    pixel_channels: list[int] = field(default_factory=lambda: list(NATURE_CHANNELS))
+    """Output channels of the pixel encoder's three convolutions (the Nature CNN's 32, 64, 64); e.g.
+    16, 32, 32 for one with about a third of the multiply-adds. Screens of 60x80 and up only."""
     update_rule: str = "replace"
     """``replace`` (an observation replaces the state) or ``fused`` (it goes through the cell)."""
     checkpoint_every: int = 10_000
@@ -142,6 +146,9 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, actual value: {value!r}")
+        if not (isinstance(self.pixel_channels, list) and len(self.pixel_channels) == 3
+                and all(isinstance(n, int) and n >= 1 for n in self.pixel_channels)):
+            raise ValueError(f"pixel_channels must be a list of 3 integers >= 1, actual value: {self.pixel_channels!r}")
         if self.bonus_metric not in BONUS_METRICS:
             raise ValueError(f"bonus_metric must be one of {BONUS_METRICS}, actual value: {self.bonus_metric!r}")
         if self.bonus_metric == "success" and self.bonus_after is not None and not 0 <= self.bonus_after <= 1:

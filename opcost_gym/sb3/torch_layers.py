@@ -8,16 +8,20 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space_channels_first, preprocess_obs
 from torch import nn
 
-__all__ = ["PerceptionEncoder", "grid_cnn", "nature_cnn", "small_pixel_cnn", "mlp", "GRID_MAX_SIDE", "NATURE_MIN_SIDE"]
+__all__ = ["PerceptionEncoder", "grid_cnn", "nature_cnn", "small_pixel_cnn", "mlp", "GRID_MAX_SIDE", "NATURE_MIN_SIDE",
+           "NATURE_CHANNELS"]
 
 GRID_MAX_SIDE = 16  # images no larger than this a side are symbolic grids (MiniGrid), not pixels
 NATURE_MIN_SIDE = 36  # the smallest side on which the Nature CNN's three kernels fit
+NATURE_CHANNELS = (32, 64, 64)
 
 
 def _output_size(net: nn.Module, channels: int, height: int, width: int) -> int:
@@ -48,9 +52,12 @@ def _conv_stack(channels: int, height: int, width: int,
     return net, _output_size(net, channels, height, width)
 
 
-def nature_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
-    """The Nature-DQN encoder for pixels scaled to [0, 1]."""
-    return _conv_stack(channels, height, width, ((32, 8, 4), (64, 4, 2), (64, 3, 1)))
+def nature_cnn(channels: int, height: int, width: int,
+               widths: Sequence[int] = NATURE_CHANNELS) -> tuple[nn.Module, int]:
+    """The Nature-DQN encoder for pixels scaled to [0, 1]; ``widths`` are its three convolutions'
+    output channels."""
+    first, second, third = widths
+    return _conv_stack(channels, height, width, ((first, 8, 4), (second, 4, 2), (third, 3, 1)))
 
 
 def small_pixel_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
@@ -80,10 +87,11 @@ class PerceptionEncoder(nn.Module):
     Each key gets an encoder chosen from its space: a 3-D ``Box`` no larger than 16 a side is a
     MiniGrid grid (``grid_cnn`` on raw ids), a larger one is pixels (``nature_cnn`` on values / 255,
     or ``small_pixel_cnn`` where a side is under 36), anything else is flattened (Discrete and
-    MultiDiscrete one-hot) through a 64-unit MLP.
+    MultiDiscrete one-hot) through a 64-unit MLP. ``pixel_channels`` sets the Nature CNN's widths.
     """
 
-    def __init__(self, observation_space: spaces.Dict, keys: list[str], latent_dim: int):
+    def __init__(self, observation_space: spaces.Dict, keys: list[str], latent_dim: int,
+                 pixel_channels: Sequence[int] = NATURE_CHANNELS):
         super().__init__()
         self.observation_space = observation_space
         self.keys = keys
@@ -95,10 +103,11 @@ class PerceptionEncoder(nn.Module):
                 height, width, channels = space.shape if channels_last else np.roll(space.shape, -1)
                 pixels = max(height, width) > GRID_MAX_SIDE
                 if not pixels:
-                    build = grid_cnn
+                    cnn, size = grid_cnn(channels, height, width)
+                elif min(height, width) >= NATURE_MIN_SIDE:
+                    cnn, size = nature_cnn(channels, height, width, pixel_channels)
                 else:
-                    build = nature_cnn if min(height, width) >= NATURE_MIN_SIDE else small_pixel_cnn
-                cnn, size = build(channels, height, width)
+                    cnn, size = small_pixel_cnn(channels, height, width)
                 encoders[key] = _ImageInput(cnn, 1.0 / 255.0 if pixels else 1.0, channels_last)
             else:
                 size = 64
