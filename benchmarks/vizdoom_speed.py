@@ -20,10 +20,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import opcost_gym  # noqa: F401  (registers the ids)
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
+from opcost_gym.sb3.torch_layers import NATURE_CHANNELS
 
 ENV_ID = "OpCost-Vizdoom-DefendCenter-v1"
 TODAY = {"n_envs": 8, "n_steps": 128, "batch_size": 256, "n_epochs": 4, "grey": False, "downscale": 2,
-         "subprocess": False, "threads": 1}
+         "subprocess": False, "threads": 1, "pixel_channels": NATURE_CHANNELS}
+NARROW = (16, 32, 32)
 SETTINGS = {
     "today (8 envs, n_steps 128, batch 256, 4 epochs, colour)": {},
     "grey": {"grey": True},
@@ -31,9 +33,12 @@ SETTINGS = {
     "2 epochs": {"n_epochs": 2},
     "batch 1024": {"batch_size": 1024},
     "16 envs, n_steps 64": {"n_envs": 16, "n_steps": 64},
+    "CNN 16-32-32 (the Nature CNN's widths halved)": {"pixel_channels": NARROW},
     "envs in subprocesses": {"subprocess": True},
     "envs in subprocesses, 2 torch threads": {"subprocess": True, "threads": 2},
     "grey, 16 envs, subprocesses": {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True},
+    "grey, 16 envs, subprocesses, CNN 16-32-32":
+        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_channels": NARROW},
     "grey, 16 envs, subprocesses, 2 torch threads":
         {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "threads": 2},
     "grey, 2 epochs, batch 1024, 16 envs, subprocesses":
@@ -51,7 +56,8 @@ def steps_per_second(setting: dict, steps: int) -> float:
     env = make_vec_env(ENV_ID, n_envs=s["n_envs"], seed=0, env_kwargs={"grey": s["grey"], "downscale": s["downscale"]},
                        vec_env_cls=SubprocVecEnv if s["subprocess"] else DummyVecEnv)
     model = OpCostPPO(OpCostPolicy, env, n_steps=s["n_steps"], batch_size=s["batch_size"], n_epochs=s["n_epochs"],
-                      seed=0, device="cpu", hold_gate=True)
+                      seed=0, device="cpu", hold_gate=True,
+                      policy_kwargs=dict(encoder_kwargs={"pixel_channels": s["pixel_channels"]}))
     model.learn(s["n_envs"] * s["n_steps"])
     start = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
