@@ -1,13 +1,14 @@
 """Training throughput: OpCostPPO + OpCostPolicy against stock RecurrentPPO with its LSTM policy.
 
 Both train on the same env (Dynamic-Obstacles, then ViZDoom pixels) with the same ``n_envs``,
-``n_steps``, batch, epochs and hidden size, in alternating rounds in one process. The ratio is the
-median of the rounds' ratios (each round times both models back to back, so a slower spell of the
-machine falls on both); the rounds' lowest and highest ratios follow it. The baseline's LSTM reads
-the same perception encoder (``PerceptionEncoder``) as a features extractor, so the difference is
-the recurrence and the encoder calls skipped on predicted steps. The OpCost agent's gate starts at
-an even choice, so about half its steps predict; ``--bias-predict`` sets the gate's initial bias
-toward predicting, to see how throughput grows with the prediction rate.
+``n_steps``, batch, epochs and hidden size, in alternating rounds in one process, after an untimed
+warm-up rollout and update of each. The ratio is the median of the rounds' ratios (each round times
+both models back to back, so a slower spell of the machine falls on both); the rounds' lowest and
+highest ratios follow it. The baseline's LSTM reads the same perception encoder
+(``PerceptionEncoder``) as a features extractor, so the difference is the recurrence and the encoder
+calls skipped on predicted steps. The OpCost agent's gate starts at an even choice, so about half
+its steps predict; ``--bias-predict`` sets the gate's initial bias toward predicting, to see how
+throughput grows with the prediction rate.
 
     python benchmarks/train_throughput.py --rounds 5 --steps 4096
     python benchmarks/train_throughput.py --n-envs 16 --n-steps 64 --batch-size 512   # the recipe's settings
@@ -82,6 +83,8 @@ def compare(env_id: str, args) -> None:
     start = time.perf_counter()
     th.manual_seed(0)
     models = {"opcost": build("opcost", env_id, args), "baseline": build("baseline", env_id, args)}
+    for model in models.values():
+        model.learn(args.n_envs * args.n_steps)  # a warm-up rollout and update, untimed
     rates: dict[str, list[float]] = {name: [] for name in models}
     for _ in range(args.rounds):
         for name, model in models.items():
