@@ -271,6 +271,23 @@ def test_training_twice_with_the_same_seed_gives_the_same_parameters(algo):
         th.testing.assert_close(params[0][key], params[1][key])
 
 
+def test_training_through_the_fast_view_gives_the_parameters_minigrids_view_gives(monkeypatch):
+    from minigrid.minigrid_env import MiniGridEnv
+
+    from opcost_gym.envs.minigrid import FastAgentView
+
+    def trained_parameters() -> th.Tensor:
+        env = make_vec_env("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", n_envs=4, seed=0)
+        model = OpCostPPO(OpCostPolicy, env, n_steps=32, batch_size=64, seed=0, device="cpu", hold_gate=False,
+                          policy_kwargs=dict(hidden_size=16))
+        model.learn(512)
+        return th.cat([p.detach().flatten() for p in model.policy.parameters()])
+
+    fast = trained_parameters()
+    monkeypatch.setattr(FastAgentView, "gen_obs", MiniGridEnv.gen_obs)
+    assert th.equal(trained_parameters(), fast)
+
+
 def test_save_and_load_give_the_same_actions(tmp_path):
     env = make_vec_env("OpCost-MiniGrid-MultiRoom-N4-S5-v0", n_envs=2, seed=0)
     model = OpCostPPO(OpCostPolicy, env, policy_kwargs=dict(hidden_size=16, update_rule="fused"), **SMALL)
