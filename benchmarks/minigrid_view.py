@@ -22,6 +22,7 @@ from minigrid.minigrid_env import MiniGridEnv
 
 import opcost_gym  # noqa: F401  (registers the ids)
 from opcost_gym.envs.minigrid import FastAgentView, agent_view
+from wrapper_overhead import steps_per_second
 
 ENVS = {
     "Dynamic-Obstacles-8x8": lambda: DynamicObstaclesEnv(size=8, n_obstacles=4),
@@ -51,16 +52,6 @@ def microseconds(view, envs: list) -> float:
     return (time.perf_counter() - start) / len(envs) * 1e6
 
 
-def step_microseconds(env: gym.Env, actions: list) -> float:
-    env.reset(seed=0)
-    start = time.perf_counter()
-    for action in actions:
-        _, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            env.reset()
-    return (time.perf_counter() - start) / len(actions) * 1e6
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
@@ -83,9 +74,9 @@ def main() -> None:
     try:
         for _ in range(args.rounds):
             FastAgentView.gen_obs = MiniGridEnv.gen_obs  # the same env, observing through MiniGrid's view
-            plain.append(step_microseconds(env, actions))
+            plain.append(1e6 / steps_per_second(env, actions))
             FastAgentView.gen_obs = fast_gen_obs
-            fast.append(step_microseconds(env, actions))
+            fast.append(1e6 / steps_per_second(env, actions))
     finally:
         FastAgentView.gen_obs = fast_gen_obs
     print(f"{STEP_ID + ' step':46s} {statistics.median(plain):10.1f} {statistics.median(fast):13.1f} "
