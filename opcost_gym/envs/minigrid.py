@@ -185,7 +185,7 @@ def _visible_cells(view: list, size: int, agent: int) -> list[bool]:
 
 class FastAgentView:
     """Mixin for a MiniGrid env class: ``gen_obs`` through ``agent_view`` instead of MiniGrid's sliced,
-    turned and encoded sub-grids, the same observation in a fifth of the time on Dynamic-Obstacles."""
+    turned and encoded sub-grids: the same observation in about a third of the time."""
 
     def gen_obs(self):
         return {"image": agent_view(self), "direction": self.agent_dir, "mission": self.mission}
