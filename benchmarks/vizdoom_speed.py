@@ -26,6 +26,7 @@ ENV_ID = "OpCost-Vizdoom-DefendCenter-v1"
 TODAY = {"n_envs": 8, "n_steps": 128, "batch_size": 256, "n_epochs": 4, "grey": False, "downscale": 2,
          "subprocess": False, "threads": 1, "pixel_channels": NATURE_CHANNELS}
 NARROW = (16, 32, 32)
+THREE_QUARTERS = (24, 48, 48)
 SETTINGS = {
     "today (8 envs, n_steps 128, batch 256, 4 epochs, colour)": {},
     "grey": {"grey": True},
@@ -39,6 +40,8 @@ SETTINGS = {
     "grey, 16 envs, subprocesses": {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True},
     "grey, 16 envs, subprocesses, CNN 16-32-32":
         {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_channels": NARROW},
+    "grey, 16 envs, subprocesses, CNN 24-48-48":
+        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_channels": THREE_QUARTERS},
     "grey, 16 envs, subprocesses, 2 torch threads":
         {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "threads": 2},
     "grey, 2 epochs, batch 1024, 16 envs, subprocesses":

@@ -5,7 +5,8 @@ Each seed trains ``OpCost-Vizdoom-DefendCenter-v1`` (the gate held at observe, 8
 128, batch 256, learning rate 2.5e-4; ``results/vizdoom_seeds/base/lam0_seed<S>``), and with the
 speed levers of ``benchmarks/vizdoom_speed.py``: a grey screen and 16 envs of ``n_steps`` 64 in
 subprocesses, at 60x80 (``base_grey60x80_4epochs``; with the Nature CNN's widths halved,
-``--pixel-channels '[16, 32, 32]'``, ``base_grey60x80_narrow``) and at 30x40 (``base_fast_4epochs``),
+``--pixel-channels '[16, 32, 32]'``, ``base_grey60x80_narrow``, and at three quarters,
+``base_grey60x80_24_48_48``) and at 30x40 (``base_fast_4epochs``),
 each also with 2 epochs instead of 4 (``base_grey60x80``, ``base_fast``). The figure shows
 the rolling mean over 100 episodes of the return plus one against env steps and frames (4 a step):
 the kills of an episode where it ends in the agent's death, as every episode here does once it
@@ -37,6 +38,7 @@ from seeds_table import energy_saved, last_logged  # noqa: E402
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "vizdoom_seeds"
 BASES = {"base": "today's settings", "base_grey60x80_4epochs": "grey 60x80, 16 envs, subprocesses",
          "base_grey60x80_narrow": "grey 60x80, 16 envs, subprocesses, CNN 16-32-32",
+         "base_grey60x80_24_48_48": "grey 60x80, 16 envs, subprocesses, CNN 24-48-48",
          "base_grey60x80": "grey 60x80, 2 epochs, 16 envs, subprocesses",
          "base_fast_4epochs": "grey 30x40, 16 envs, subprocesses",
          "base_fast": "grey 30x40, 2 epochs, 16 envs, subprocesses"}
