@@ -6,15 +6,15 @@ Each seed trains ``OpCost-Vizdoom-DefendCenter-v1`` (the gate held at observe, 8
 speed levers of ``benchmarks/vizdoom_speed.py``: a grey screen and 16 envs of ``n_steps`` 64 in
 subprocesses, at 60x80 (``base_grey60x80_4epochs``; with the Nature CNN's widths halved,
 ``--pixel-channels '[16, 32, 32]'``, ``base_grey60x80_narrow``, and at three quarters,
-``base_grey60x80_24_48_48``) and at 30x40 (``base_fast_4epochs``),
-each also with 2 epochs instead of 4 (``base_grey60x80``, ``base_fast``). The figure shows
-the rolling mean over 100 episodes of the return plus one against env steps and frames (4 a step):
-the kills of an episode where it ends in the agent's death, as every episode here does once it
-lasts less than the game's 2100 tics. The table adds, for each evaluated seed, the kills an episode
-(its positive rewards) over the evaluation's episodes, from its traces. The forks
+``base_grey60x80_24_48_48``) and at 30x40 (``base_fast_4epochs``), each also with 2 epochs instead
+of 4 (``base_grey60x80``, ``base_fast``). The figure shows the rolling mean over 100 episodes of the
+return plus one against env steps and frames (4 a step): the kills of an episode where it ends in
+the agent's death, as every episode here does once it lasts less than the game's 2100 tics. The
+table adds, for each evaluated seed, the kills an episode (its positive rewards) over the
+evaluation's episodes, from its traces. The forks
 (``results/vizdoom_seeds/forks/<objective>/seed<S>``, 100k steps; ``forks_300k``, 300k) are
-tabulated by their kills as a share of their seed's base, their prediction rate and the energy
-they save, over seeds, with the env steps, frames and minutes each seed trained.
+tabulated by their kills as a share of their seed's base, their prediction rate and the energy they
+save, over seeds, with the env steps, frames and minutes each seed trained.
 
     python benchmarks/reproduce/vizdoom_seeds.py
 """
