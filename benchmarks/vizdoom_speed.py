@@ -6,13 +6,24 @@ one process, and each prints its median steps/s and its ratio to today's setting
 
     python benchmarks/vizdoom_speed.py --rounds 2 --steps 4096
     python benchmarks/vizdoom_speed.py --only "grey, 16 envs, subprocesses"   # one setting beside today's
+    python benchmarks/vizdoom_speed.py --baseline-rev 180e515 --only ...      # and today's on older code
+
+``--baseline-rev`` also times today's settings on the code of a git revision, checked out into a
+temporary worktree and run in a subprocess in its turn of every round, and adds a column of ratios
+to it: a code change and the settings measured in one run.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from contextlib import contextmanager
+from pathlib import Path
 
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
@@ -69,12 +80,42 @@ def steps_per_second(setting: dict, steps: int) -> float:
     return (model.num_timesteps - s["n_envs"] * s["n_steps"]) / seconds
 
 
+# run in the old worktree: its vizdoom_speed.steps_per_second on today's settings, with its opcost_gym
+_OLD_CODE_RUN = """
+import sys
+sys.path.insert(0, "benchmarks")
+import opcost_gym, vizdoom_speed
+assert opcost_gym.__file__.startswith(sys.argv[2]), opcost_gym.__file__
+print(vizdoom_speed.steps_per_second({}, int(sys.argv[1])))
+"""
+
+
+@contextmanager
+def worktree(revision: str):
+    """A temporary checkout of ``revision`` of this repository, removed afterwards."""
+    repo = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as parent:
+        path = str(Path(parent) / "code")
+        subprocess.run(["git", "-C", str(repo), "worktree", "add", "--detach", "--quiet", path, revision], check=True)
+        try:
+            yield path
+        finally:
+            subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", path], check=True)
+
+
+def old_code_steps_per_second(path: str, steps: int) -> float:
+    result = subprocess.run([sys.executable, "-c", _OLD_CODE_RUN, str(steps), path], cwd=path, check=True,
+                            capture_output=True, text=True, env={**os.environ, "PYTHONPATH": path})
+    return float(result.stdout.split()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--steps", type=int, default=4096, help="env steps timed per setting and round")
     parser.add_argument("--only", nargs="+", metavar="SETTING",
                         help="time only these settings (by name, as printed), beside today's")
+    parser.add_argument("--baseline-rev", metavar="REV", help="also time today's settings on the code at this revision")
     args = parser.parse_args()
     names = list(SETTINGS)
     if args.only:
@@ -82,16 +123,33 @@ def main() -> None:
         if unknown:
             parser.error(f"unknown settings {unknown}; the settings are {names}")
         names = [names[0], *(name for name in names[1:] if name in args.only)]
+    if args.baseline_rev:
+        with worktree(args.baseline_rev) as path:
+            old_name = f"today's settings on the code of {args.baseline_rev}"
+            rates = time_settings(names, args, old=(old_name, path))
+    else:
+        rates = time_settings(names, args)
+    print(f"env={ENV_ID} rounds={args.rounds} steps={args.steps} gate held at observe")
+    medians = {name: statistics.median(values) for name, values in rates.items()}
+    today = medians[names[0]]
+    old = medians.get(old_name) if args.baseline_rev else None
+    print(f"{'setting':70s} {'steps/s':>8s} {'ratio':>6s}" + (f" {'vs ' + args.baseline_rev:>12s}" if old else ""))
+    for name, rate in medians.items():
+        print(f"{name:70s} {rate:8.0f} {rate / today:6.2f}" + (f" {rate / old:12.2f}" if old else ""))
+
+
+def time_settings(names: list[str], args, old: tuple[str, str] | None = None) -> dict[str, list[float]]:
+    """Each setting's steps/s in every round, in turns; ``old`` (name, worktree) adds today's settings
+    on that code."""
     rates: dict[str, list[float]] = {name: [] for name in names}
+    if old:
+        rates[old[0]] = []
     for _ in range(args.rounds):
         for name in names:
             rates[name].append(steps_per_second(SETTINGS[name], args.steps))
-    print(f"env={ENV_ID} rounds={args.rounds} steps={args.steps} gate held at observe")
-    baseline = statistics.median(next(iter(rates.values())))
-    print(f"{'setting':70s} {'steps/s':>8s} {'ratio':>6s}")
-    for name, values in rates.items():
-        rate = statistics.median(values)
-        print(f"{name:70s} {rate:8.0f} {rate / baseline:6.2f}")
+        if old:
+            rates[old[0]].append(old_code_steps_per_second(old[1], args.steps))
+    return rates
 
 
 if __name__ == "__main__":
