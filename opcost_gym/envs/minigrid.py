@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+from functools import cache
 from typing import Any
 
 import gymnasium as gym
@@ -120,9 +121,9 @@ class ProgressReward(gym.Wrapper, gym.utils.RecordConstructorArgs):
 _EMPTY_CODE = (OBJECT_TO_IDX["empty"], 0, 0)
 _UNSEEN_CODE = (OBJECT_TO_IDX["unseen"], 0, 0)
 _OUTSIDE = Wall()  # what MiniGrid's slice puts beyond the grid's edge
-_VIEW_TABLES: dict[int, list[list[tuple[int, int]]]] = {}
 
 
+@cache
 def _view_table(size: int) -> list[list[tuple[int, int]]]:
     """For each agent direction, the ``(x, y)`` offset from the view's top corner behind each cell of
     the view, the view's cells in ``(x, y)`` order: MiniGrid's slice turned left ``direction + 1`` times."""
@@ -144,13 +145,11 @@ def agent_view(env) -> np.ndarray:
     object, colour and state ids, unseen cells behind walls and closed doors zeroed (unless the env
     sees through walls), the carried object at the agent's cell."""
     size = env.agent_view_size
-    if size not in _VIEW_TABLES:
-        _VIEW_TABLES[size] = _view_table(size)
     top_x, top_y, _, _ = env.get_view_exts()
     grid = env.grid
     width, height, cells = grid.width, grid.height, grid.grid
     view = []
-    for dx, dy in _VIEW_TABLES[size][env.agent_dir]:
+    for dx, dy in _view_table(size)[env.agent_dir]:
         x, y = top_x + dx, top_y + dy
         view.append(cells[y * width + x] if 0 <= x < width and 0 <= y < height else _OUTSIDE)
     agent = (size // 2) * size + size - 1  # the view's cell (size // 2, size - 1)
