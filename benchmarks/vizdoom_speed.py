@@ -16,13 +16,15 @@ to it: a code change and the settings measured in one run.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 
 import torch as th
@@ -90,7 +92,7 @@ print(vizdoom_speed.steps_per_second({}, int(sys.argv[1])))
 """
 
 
-@contextmanager
+@contextlib.contextmanager
 def worktree(revision: str):
     """A temporary checkout of ``revision`` of this repository, removed afterwards."""
     repo = Path(__file__).resolve().parents[1]
@@ -123,33 +125,27 @@ def main() -> None:
         if unknown:
             parser.error(f"unknown settings {unknown}; the settings are {names}")
         names = [names[0], *(name for name in names[1:] if name in args.only)]
-    if args.baseline_rev:
-        with worktree(args.baseline_rev) as path:
-            old_name = f"today's settings on the code of {args.baseline_rev}"
-            rates = time_settings(names, args, old=(old_name, path))
-    else:
-        rates = time_settings(names, args)
+    timers = {name: functools.partial(steps_per_second, SETTINGS[name], args.steps) for name in names}
+    old_name = f"today's settings on the code of {args.baseline_rev}" if args.baseline_rev else None
+    with (worktree(args.baseline_rev) if old_name else contextlib.nullcontext()) as path:
+        if old_name:
+            timers[old_name] = functools.partial(old_code_steps_per_second, path, args.steps)
+        medians = median_rates(timers, args.rounds)
     print(f"env={ENV_ID} rounds={args.rounds} steps={args.steps} gate held at observe")
-    medians = {name: statistics.median(values) for name, values in rates.items()}
     today = medians[names[0]]
-    old = medians.get(old_name) if args.baseline_rev else None
+    old = medians.get(old_name)
     print(f"{'setting':70s} {'steps/s':>8s} {'ratio':>6s}" + (f" {'vs ' + args.baseline_rev:>12s}" if old else ""))
     for name, rate in medians.items():
         print(f"{name:70s} {rate:8.0f} {rate / today:6.2f}" + (f" {rate / old:12.2f}" if old else ""))
 
 
-def time_settings(names: list[str], args, old: tuple[str, str] | None = None) -> dict[str, list[float]]:
-    """Each setting's steps/s in every round, in turns; ``old`` (name, worktree) adds today's settings
-    on that code."""
-    rates: dict[str, list[float]] = {name: [] for name in names}
-    if old:
-        rates[old[0]] = []
-    for _ in range(args.rounds):
-        for name in names:
-            rates[name].append(steps_per_second(SETTINGS[name], args.steps))
-        if old:
-            rates[old[0]].append(old_code_steps_per_second(old[1], args.steps))
-    return rates
+def median_rates(timers: dict[str, Callable[[], float]], rounds: int) -> dict[str, float]:
+    """Each timer's median steps/s over ``rounds``, the timers taking turns in every round."""
+    rates: dict[str, list[float]] = {name: [] for name in timers}
+    for _ in range(rounds):
+        for name, timer in timers.items():
+            rates[name].append(timer())
+    return {name: statistics.median(values) for name, values in rates.items()}
 
 
 if __name__ == "__main__":
