@@ -37,7 +37,8 @@ from opcost_gym.sb3.torch_layers import NATURE_CHANNELS
 
 ENV_ID = "OpCost-Vizdoom-DefendCenter-v1"
 TODAY = {"n_envs": 8, "n_steps": 128, "batch_size": 256, "n_epochs": 4, "grey": False, "downscale": 2,
-         "subprocess": False, "threads": 1, "pixel_channels": NATURE_CHANNELS}
+         "subprocess": False, "threads": 1, "pixel_channels": NATURE_CHANNELS,
+         "pixel_dtype": "float32"}
 NARROW = (16, 32, 32)
 THREE_QUARTERS = (24, 48, 48)
 SETTINGS = {
@@ -55,6 +56,12 @@ SETTINGS = {
         {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_channels": NARROW},
     "grey, 16 envs, subprocesses, CNN 24-48-48":
         {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_channels": THREE_QUARTERS},
+    "CNN in bfloat16": {"pixel_dtype": "bfloat16"},
+    "grey, 16 envs, subprocesses, CNN in bfloat16":
+        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_dtype": "bfloat16"},
+    "grey, 16 envs, subprocesses, CNN 24-48-48 in bfloat16":
+        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_channels": THREE_QUARTERS,
+         "pixel_dtype": "bfloat16"},
     "grey, 16 envs, subprocesses, 2 torch threads":
         {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "threads": 2},
     "grey, 2 epochs, batch 1024, 16 envs, subprocesses":
@@ -73,7 +80,8 @@ def steps_per_second(setting: dict, steps: int) -> float:
                        vec_env_cls=SubprocVecEnv if s["subprocess"] else DummyVecEnv)
     model = OpCostPPO(OpCostPolicy, env, n_steps=s["n_steps"], batch_size=s["batch_size"], n_epochs=s["n_epochs"],
                       seed=0, device="cpu", hold_gate=True,
-                      policy_kwargs=dict(encoder_kwargs={"pixel_channels": s["pixel_channels"]}))
+                      policy_kwargs=dict(encoder_kwargs={"pixel_channels": s["pixel_channels"],
+                                                         "pixel_dtype": s["pixel_dtype"]}))
     model.learn(s["n_envs"] * s["n_steps"])
     start = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)

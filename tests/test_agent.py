@@ -781,3 +781,55 @@ def test_the_pixel_encoder_fits_the_screen(kwargs, first_kernel, features):
     with th.no_grad():
         assert screen(th.as_tensor(obs["screen"][None])).shape == (1, features)
     env.close()
+
+
+def screen_model(tmp_path, **encoder_kwargs) -> OpCostPPO:
+    """A tiny OpCostPPO on grey ViZDoom screens, saved and loaded back."""
+    env = make_vec_env("OpCost-Vizdoom-DefendCenter-v1", n_envs=1, seed=0, env_kwargs={"grey": True})
+    model = OpCostPPO(OpCostPolicy, env, n_steps=8, batch_size=8, seed=0, device="cpu",
+                      policy_kwargs=dict(hidden_size=16, encoder_kwargs=encoder_kwargs))
+    model.save(tmp_path / "model.zip")
+    env.close()
+    return OpCostPPO.load(tmp_path / "model.zip", device="cpu")
+
+
+def test_the_pixel_encoders_widths_are_set_and_kept_through_save_and_load(tmp_path):
+    screen = screen_model(tmp_path, pixel_channels=(16, 32, 24)).policy.encoder.encoders["screen"]
+    convolutions = [layer for layer in screen.cnn if isinstance(layer, th.nn.Conv2d)]
+    assert [c.out_channels for c in convolutions] == [16, 32, 24]
+    assert [c.kernel_size for c in convolutions] == [(8, 8), (4, 4), (3, 3)]
+    with th.no_grad():
+        assert screen(th.zeros(2, 1, 60, 80, dtype=th.uint8)).shape == (2, 24 * 4 * 6)  # SB3 moved the channels first
+
+
+def vizdoom_screens(steps: int) -> th.Tensor:
+    env = gym.make("OpCost-Vizdoom-DefendCenter-v1", grey=True)
+    obs, _ = env.reset(seed=0)
+    screens = [obs["screen"]]
+    for _ in range(steps - 1):
+        obs, *_ = env.step(env.action_space.sample())
+        screens.append(obs["screen"])
+    env.close()
+    return th.as_tensor(np.array(screens))
+
+
+def test_a_bfloat16_pixel_encoder_computes_the_float32_one_to_bfloat16_precision(tmp_path):
+    model = screen_model(tmp_path, pixel_dtype="bfloat16")
+    bfloat16 = model.policy.encoder.encoders["screen"]
+    assert bfloat16.bfloat16  # kept through save and load
+    float32 = OpCostPolicy(model.observation_space, model.action_space, lambda _: 1e-3,
+                           hidden_size=16).encoder.encoders["screen"]
+    float32.load_state_dict(bfloat16.state_dict())
+    screens = vizdoom_screens(16).permute(0, 3, 1, 2)  # channels first, as SB3 gives them
+    outputs = {}
+    for name, encoder in (("float32", float32), ("bfloat16", bfloat16)):
+        encoder.zero_grad()
+        out = encoder(screens)
+        out.square().sum().backward()
+        weight = encoder.cnn[0].weight
+        outputs[name] = out.detach(), weight.grad.clone()
+        assert out.dtype == weight.dtype == weight.grad.dtype == th.float32
+    assert bfloat16.cnn[0].weight.is_contiguous(memory_format=th.channels_last)
+    for exact, low in zip(outputs["float32"], outputs["bfloat16"]):
+        assert not th.equal(exact, low)  # it did run in bfloat16
+        assert (exact - low).abs().max() < 0.02 * exact.abs().max()  # measured: 0.4% to 0.6%

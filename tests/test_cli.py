@@ -516,6 +516,7 @@ def test_wilson_interval_for_the_success_rate():
         ("pixel_channels", [16, 32], "pixel_channels must be a list of 3 integers >= 1"),
         ("pixel_channels", [16, 32, 0], "pixel_channels must be a list of 3 integers >= 1"),
         ("pixel_channels", (16, 32, 32), "pixel_channels must be a list of 3 integers >= 1"),
+        ("pixel_dtype", "float16", "pixel_dtype must be one of ('float32', 'bfloat16')"),
     ],
 )
 def test_train_config_ranges(field, value, message):
@@ -631,6 +632,7 @@ def test_a_fork_starts_from_the_base_policy_with_the_trade_off_on(base_run, tmp_
         (("--from", "{base}", "--bonus-after", 0, "--hidden-size", 32), "its hidden_size differ from this run's"),
         (("--from", "{base}", "--bonus-after", 0, "--pixel-channels", "[16, 32, 32]"),
          "its pixel_channels differ from this run's"),
+        (("--from", "{base}", "--bonus-after", 0, "--pixel-dtype", "bfloat16"), "its pixel_dtype differ from this run's"),
         (("--from", "{base}", "--curriculum", '[{"size": 5}]'), "a fork starts from a solved run: it takes no curriculum"),
     ],
 )

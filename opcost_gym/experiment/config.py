@@ -24,7 +24,7 @@ import opcost_gym
 from opcost_gym.pathways import COST_FORMS
 from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer
-from opcost_gym.sb3.torch_layers import NATURE_CHANNELS
+from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, PIXEL_DTYPES
 from opcost_gym.wrappers import RandomGate
 
 __all__ = ["TrainConfig", "make_env", "field_help", "package_versions", "ALGOS"]
@@ -112,6 +112,9 @@ class TrainConfig:
     pixel_channels: list[int] = field(default_factory=lambda: list(NATURE_CHANNELS))
     """Output channels of the pixel encoder's three convolutions (the Nature CNN's 32, 64, 64); e.g.
     16, 32, 32 for one with about a third of the multiply-adds. Screens of 60x80 and up only."""
+    pixel_dtype: str = "float32"
+    """``bfloat16`` runs the pixel encoder in bfloat16 (weights kept in float32): faster on CPUs with
+    AVX-512 BF16 or AMX, slower on others. Screens only; a fork needs its base's."""
     update_rule: str = "replace"
     """``replace`` (an observation replaces the state) or ``fused`` (it goes through the cell)."""
     checkpoint_every: int = 10_000
@@ -149,6 +152,8 @@ class TrainConfig:
         if not (isinstance(self.pixel_channels, list) and len(self.pixel_channels) == 3
                 and all(isinstance(n, int) and n >= 1 for n in self.pixel_channels)):
             raise ValueError(f"pixel_channels must be a list of 3 integers >= 1, actual value: {self.pixel_channels!r}")
+        if self.pixel_dtype not in PIXEL_DTYPES:
+            raise ValueError(f"pixel_dtype must be one of {PIXEL_DTYPES}, actual value: {self.pixel_dtype!r}")
         if self.bonus_metric not in BONUS_METRICS:
             raise ValueError(f"bonus_metric must be one of {BONUS_METRICS}, actual value: {self.bonus_metric!r}")
         if self.bonus_metric == "success" and self.bonus_after is not None and not 0 <= self.bonus_after <= 1:

@@ -152,7 +152,7 @@ def _fork_source(config: TrainConfig):
         raise RunError(f"cannot fork {source}: it has not finished training")
     if source_config.lam != 0 or any(getattr(source_config, name) is not None for name in CONSTRAINTS):
         raise RunError(f"cannot fork {source}: it trained with a trade-off on; fork a lam = 0 run")
-    same = ("env_id", "algo", "hidden_size", "pixel_channels", "update_rule", "env_kwargs")
+    same = ("env_id", "algo", "hidden_size", "pixel_channels", "pixel_dtype", "update_rule", "env_kwargs")
     differing = [name for name in same if getattr(source_config, name) != getattr(config, name)]
     if differing:
         raise RunError(f"cannot fork {source}: its {', '.join(differing)} differ from this run's")
@@ -208,7 +208,8 @@ def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
         seed=config.seed,
         device="cpu",
         policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule,
-                           encoder_kwargs={"pixel_channels": tuple(config.pixel_channels)}),
+                           encoder_kwargs={"pixel_channels": tuple(config.pixel_channels),
+                                           "pixel_dtype": config.pixel_dtype}),
     )
     if config.algo == "opcost-ppo":
         kwargs.update(gate_ent_coef=config.gate_ent_coef, hold_gate=config.hold_gate,

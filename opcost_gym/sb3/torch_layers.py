@@ -17,11 +17,12 @@ from stable_baselines3.common.preprocessing import is_image_space_channels_first
 from torch import nn
 
 __all__ = ["PerceptionEncoder", "grid_cnn", "nature_cnn", "small_pixel_cnn", "mlp", "GRID_MAX_SIDE", "NATURE_MIN_SIDE",
-           "NATURE_CHANNELS"]
+           "NATURE_CHANNELS", "PIXEL_DTYPES"]
 
 GRID_MAX_SIDE = 16  # images no larger than this a side are symbolic grids (MiniGrid), not pixels
 NATURE_MIN_SIDE = 36  # the smallest side on which the Nature CNN's three kernels fit
 NATURE_CHANNELS = (32, 64, 64)
+PIXEL_DTYPES = ("float32", "bfloat16")
 
 
 def _output_size(net: nn.Module, channels: int, height: int, width: int) -> int:
@@ -68,17 +69,23 @@ def small_pixel_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, 
 
 class _ImageInput(nn.Module):
     """An image (channels last, or first where SB3's ``VecTransposeImage`` moved them) to the CNN's
-    channels-first float input."""
+    channels-first float input; with ``bfloat16`` the CNN runs under bfloat16 autocast, on weights and
+    inputs in torch's channels-last memory format (what oneDNN's bfloat16 kernels read)."""
 
-    def __init__(self, cnn: nn.Module, scale: float, channels_last: bool):
+    def __init__(self, cnn: nn.Module, scale: float, channels_last: bool, bfloat16: bool = False):
         super().__init__()
-        self.cnn = cnn
+        self.cnn = cnn.to(memory_format=th.channels_last) if bfloat16 else cnn
         self.scale = scale
         self.channels_last = channels_last
+        self.bfloat16 = bfloat16
 
     def forward(self, image: th.Tensor) -> th.Tensor:
         image = image.float() * self.scale
-        return self.cnn(image.permute(0, 3, 1, 2) if self.channels_last else image)
+        image = image.permute(0, 3, 1, 2) if self.channels_last else image
+        if not self.bfloat16:
+            return self.cnn(image)
+        with th.autocast("cpu", dtype=th.bfloat16):
+            return self.cnn(image.contiguous(memory_format=th.channels_last)).float()
 
 
 class PerceptionEncoder(nn.Module):
@@ -87,12 +94,16 @@ class PerceptionEncoder(nn.Module):
     Each key gets an encoder chosen from its space: a 3-D ``Box`` no larger than 16 a side is a
     MiniGrid grid (``grid_cnn`` on raw ids), a larger one is pixels (``nature_cnn`` on values / 255,
     or ``small_pixel_cnn`` where a side is under 36), anything else is flattened (Discrete and
-    MultiDiscrete one-hot) through a 64-unit MLP. ``pixel_channels`` sets the Nature CNN's widths.
+    MultiDiscrete one-hot) through a 64-unit MLP. ``pixel_channels`` sets the Nature CNN's widths;
+    ``pixel_dtype="bfloat16"`` runs the pixel CNNs in bfloat16 (fast on CPUs with AVX-512 BF16 or AMX,
+    slow on others; the weights stay float32).
     """
 
     def __init__(self, observation_space: spaces.Dict, keys: list[str], latent_dim: int,
-                 pixel_channels: Sequence[int] = NATURE_CHANNELS):
+                 pixel_channels: Sequence[int] = NATURE_CHANNELS, pixel_dtype: str = "float32"):
         super().__init__()
+        if pixel_dtype not in PIXEL_DTYPES:
+            raise ValueError(f"pixel_dtype must be one of {PIXEL_DTYPES}, actual value: {pixel_dtype!r}")
         self.observation_space = observation_space
         self.keys = keys
         encoders, total = {}, 0
@@ -108,7 +119,8 @@ class PerceptionEncoder(nn.Module):
                     cnn, size = nature_cnn(channels, height, width, pixel_channels)
                 else:
                     cnn, size = small_pixel_cnn(channels, height, width)
-                encoders[key] = _ImageInput(cnn, 1.0 / 255.0 if pixels else 1.0, channels_last)
+                encoders[key] = _ImageInput(cnn, 1.0 / 255.0 if pixels else 1.0, channels_last,
+                                            bfloat16=pixels and pixel_dtype == "bfloat16")
             else:
                 size = 64
                 encoders[key] = nn.Sequential(nn.Linear(spaces.flatdim(space), size), nn.Tanh())
