@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch as th
 from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.distributions import MultiCategoricalDistribution
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -15,7 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import opcost_gym
 from opcost_gym import OpCostWrapper
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
-from opcost_gym.sb3.policy import run_in_segments
+from opcost_gym.sb3.policy import UncheckedMultiCategorical, run_in_segments
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer, gae
 from tests.envs import TickEnv
 
@@ -833,3 +834,20 @@ def test_a_bfloat16_pixel_encoder_computes_the_float32_one_to_bfloat16_precision
     for exact, low in zip(outputs["float32"], outputs["bfloat16"]):
         assert not th.equal(exact, low)  # it did run in bfloat16
         assert (exact - low).abs().max() < 0.02 * exact.abs().max()  # measured: 0.4% to 0.6%
+
+
+def test_the_unchecked_distribution_gives_sb3s_values():
+    logits = th.randn(64, 2 + 3, generator=th.Generator().manual_seed(0)) * 3
+    checked = MultiCategoricalDistribution([2, 3]).proba_distribution(logits)
+    unchecked = UncheckedMultiCategorical([2, 3]).proba_distribution(logits)
+    assert all(not d._validate_args for d in unchecked.distribution)
+    samples = []
+    for distribution in (checked, unchecked):
+        th.manual_seed(1)
+        samples.append(distribution.sample())
+    assert th.equal(*samples)
+    assert th.equal(checked.log_prob(samples[0]), unchecked.log_prob(samples[0]))
+    assert th.equal(checked.entropy(), unchecked.entropy())
+    assert th.equal(checked.mode(), unchecked.mode())
+    with pytest.raises(RuntimeError, match="probability tensor contains"):
+        UncheckedMultiCategorical([2, 3]).proba_distribution(th.full((1, 5), float("nan"))).sample()

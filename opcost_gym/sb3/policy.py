@@ -19,6 +19,7 @@ from stable_baselines3.common.distributions import MultiCategoricalDistribution
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
 from torch import nn
+from torch.distributions import Categorical
 
 from opcost_gym.sb3.torch_layers import PerceptionEncoder, mlp
 from opcost_gym.wrappers import RESERVED_KEYS, TICKS_KEY
@@ -49,6 +50,17 @@ class StreamOutputs(NamedTuple):
     gate_entropy: th.Tensor
     actor_entropy: th.Tensor
     prediction_loss: th.Tensor
+
+
+class UncheckedMultiCategorical(MultiCategoricalDistribution):
+    """SB3's ``MultiCategoricalDistribution`` with torch's argument checks off in its ``Categorical``s:
+    the same values, a tenth less time in a rollout step's forward pass. NaN logits still fail, at
+    sampling."""
+
+    def proba_distribution(self, action_logits: th.Tensor) -> UncheckedMultiCategorical:
+        self.distribution = [Categorical(logits=split, validate_args=False)
+                             for split in th.split(action_logits, list(self.action_dims), dim=1)]
+        return self
 
 
 def run_in_segments(cell: nn.GRUCell, inputs: th.Tensor, initial: th.Tensor, starts: th.Tensor) -> th.Tensor:
@@ -166,7 +178,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.actor_net = mlp(hidden_size, self.net_arch, int(action_space.nvec[1:].sum()), 0.01)
         self.value_net = mlp(hidden_size, self.net_arch, 1, 1.0)
         self.ext_value_net = mlp(hidden_size, self.net_arch, 1, 1.0)
-        self.action_dist = MultiCategoricalDistribution(list(action_space.nvec))
+        self.action_dist = UncheckedMultiCategorical(list(action_space.nvec))
         self.reset_counters()
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
@@ -221,10 +233,13 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         n_seq = hidden.shape[1]
         steps = rows // n_seq
 
-        z = th.zeros(rows, self.hidden_size, device=observed.device)
         observed_rows = observed[:, 0].nonzero(as_tuple=True)[0]
-        if len(observed_rows):
-            z[observed_rows] = self.encoder({key: obs[key][observed_rows] for key in self.perception_keys})
+        if len(observed_rows) == rows:  # the gate held, or all observing: no gather
+            z = self.encoder({key: obs[key] for key in self.perception_keys})
+        else:
+            z = th.zeros(rows, self.hidden_size, device=observed.device)
+            if len(observed_rows):
+                z[observed_rows] = self.encoder({key: obs[key][observed_rows] for key in self.perception_keys})
         if count:
             self.encoder_calls += len(observed_rows)
             self.rows_seen += rows

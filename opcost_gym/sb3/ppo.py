@@ -319,7 +319,7 @@ class OpCostPPO(RecurrentPPO):
         hidden = self._last_lstm_states.pi[0]
         held_pathway = self.observing_pathway if self.gate_held else None  # a hold lasts whole rollouts
         for _ in range(n_rollout_steps):
-            with th.no_grad():
+            with th.inference_mode():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)
                 episode_starts = th.tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
                 step = self.policy.forward_streams(obs_tensor, hidden, episode_starts, held_pathway=held_pathway)
@@ -337,7 +337,7 @@ class OpCostPPO(RecurrentPPO):
             for idx, done in enumerate(dones):
                 if done and infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated"):
                     terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
-                    with th.no_grad():
+                    with th.inference_mode():
                         gate_value, ext_value = self.policy.stream_values(
                             terminal_obs, hidden[:, idx : idx + 1].contiguous(), th.zeros(1, device=self.device)
                         )
@@ -362,7 +362,7 @@ class OpCostPPO(RecurrentPPO):
             states = self.policy._states(hidden)
             self._last_lstm_states = RNNStates(states, states)
 
-        with th.no_grad():
+        with th.inference_mode():
             gate_values, ext_values = self.policy.stream_values(
                 obs_as_tensor(new_obs, self.device), hidden, th.tensor(dones, dtype=th.float32, device=self.device)
             )
