@@ -15,7 +15,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import opcost_gym
 from opcost_gym import CategoricalTicks, OpCostWrapper, Pathway
-from opcost_gym.envs.minigrid import FastAgentView, MiniGridAdapter, ProgressReward, agent_view
+from opcost_gym.envs.minigrid import (FastAgentView, FastDynamicObstaclesEnv, FastMultiRoomEnv, MiniGridAdapter,
+                                     ProgressReward, agent_view)
 from opcost_gym.envs.vizdoom import DownscaleScreen, ScaleGameVariables
 from opcost_gym.experiment.traces import monsters_on_screen
 from tests.envs import SPACE_CASES, SpaceEnv
@@ -222,6 +223,34 @@ def test_registered_minigrid_envs_observe_through_the_fast_view(env_id):
     assert isinstance(unwrapped, FastAgentView)
     obs, *_ = env.step([0, 1])
     np.testing.assert_array_equal(obs["image"], MiniGridEnv.gen_obs(unwrapped)["image"])
+
+
+@pytest.mark.parametrize("name", ["dynamic_obstacles", "multi_room"])
+def test_fast_minigrid_envs_step_as_minigrids_do(name):
+    from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
+
+    fast_class, plain_class, kwargs = {
+        "dynamic_obstacles": (FastDynamicObstaclesEnv, DynamicObstaclesEnv, dict(size=8, n_obstacles=4)),
+        "multi_room": (FastMultiRoomEnv, MultiRoomEnv, dict(minNumRooms=6, maxNumRooms=6, maxRoomSize=10)),
+    }[name]
+    fast, plain = fast_class(**kwargs), plain_class(**kwargs)
+    for env in (fast, plain):
+        env.reset(seed=0)
+    episodes = 1
+    for step, action in enumerate(np.random.default_rng(0).integers(3, size=3000)):
+        (fast_obs, *fast_rest), (plain_obs, *plain_rest) = fast.step(int(action)), plain.step(int(action))
+        np.testing.assert_array_equal(fast_obs["image"], plain_obs["image"], err_msg=f"step {step}")
+        assert fast_rest == plain_rest and fast.agent_pos == plain.agent_pos, f"step {step}"
+        assert [o.cur_pos for o in getattr(fast, "obstacles", [])] == [o.cur_pos for o in getattr(plain, "obstacles", [])]
+        if fast_rest[1] or fast_rest[2]:
+            episodes += 1
+            for env in (fast, plain):
+                env.reset()
+    assert episodes > 10  # new layouts, placed by place_obj, compared too
+    for env in (fast, plain):  # every draw rejected: max_tries + 1 of them, then the error
+        with pytest.raises(RecursionError, match="rejection sampling failed in place_obj"):
+            env.place_obj(None, reject_fn=lambda env, pos: True, max_tries=5)
+    assert fast.np_random.integers(2**62) == plain.np_random.integers(2**62)
 
 
 @pytest.mark.parametrize("factor", [0, 3, 5])

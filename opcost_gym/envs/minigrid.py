@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import math
+
 from functools import cache
 from typing import Any
 
@@ -184,10 +186,31 @@ def _visible_cells(view: list, size: int, agent: int) -> list[bool]:
 
 class FastAgentView:
     """Mixin for a MiniGrid env class: ``gen_obs`` through ``agent_view`` instead of MiniGrid's sliced,
-    turned and encoded sub-grids: the same observation in about a third of the time."""
+    turned and encoded sub-grids: the same observation in about a third of the time. ``place_obj``
+    (Dynamic-Obstacles moves every obstacle with it on every step) compares a cell with the agent's
+    as a pair instead of through ``np.array_equal``: the same draws, the same cell."""
 
     def gen_obs(self):
         return {"image": agent_view(self), "direction": self.agent_dir, "mission": self.mission}
+
+    def place_obj(self, obj, top=None, size=None, reject_fn=None, max_tries=math.inf):
+        top = (0, 0) if top is None else (max(top[0], 0), max(top[1], 0))
+        width, height = self.grid.width, self.grid.height
+        size = (width, height) if size is None else size
+        agent = None if self.agent_pos is None else tuple(self.agent_pos)
+        tries = 0
+        while True:
+            if tries > max_tries:
+                raise RecursionError("rejection sampling failed in place_obj")
+            tries += 1
+            pos = (self._rand_int(top[0], min(top[0] + size[0], width)),
+                   self._rand_int(top[1], min(top[1] + size[1], height)))
+            if self.grid.get(*pos) is None and pos != agent and not (reject_fn and reject_fn(self, pos)):
+                break
+        self.grid.set(pos[0], pos[1], obj)
+        if obj is not None:
+            obj.init_pos = obj.cur_pos = pos
+        return pos
 
 
 class FastDynamicObstaclesEnv(FastAgentView, DynamicObstaclesEnv):
