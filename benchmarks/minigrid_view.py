@@ -3,7 +3,8 @@
 Both compute the observation of the same states, in alternating rounds in one process: the states
 of a seeded random walk through each env, each timed with MiniGrid's ``gen_obs`` and then with
 ``agent_view``. Prints the microseconds per observation and the ratio, and then a whole env step of
-the registered Dynamic-Obstacles id with either view.
+the registered Dynamic-Obstacles id with MiniGrid's ``gen_obs`` and ``place_obj`` (which moves the
+obstacles) and with ``FastAgentView``'s.
 
     python benchmarks/minigrid_view.py --rounds 5 --states 2000
 """
@@ -29,6 +30,7 @@ ENVS = {
     "MultiRoom-N6": lambda: MultiRoomEnv(minNumRooms=6, maxNumRooms=6, maxRoomSize=10),
 }
 STEP_ID = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
+STEP_METHODS = ("gen_obs", "place_obj")  # FastAgentView's, against MiniGrid's in the step rows
 
 
 def walk(make, states: int) -> list[gym.Env]:
@@ -58,28 +60,31 @@ def main() -> None:
     parser.add_argument("--states", type=int, default=2000, help="states per env, and env steps per round")
     args = parser.parse_args()
     print(f"rounds={args.rounds} states={args.states} seed=0")
-    print(f"{'':46s} {'gen_obs us':>10s} {'agent_view us':>13s} {'ratio':>6s}")
+    print(f"{'':46s} {'MiniGrid us':>11s} {'FastAgentView us':>16s} {'ratio':>6s}")
     for name, make in ENVS.items():
         envs = walk(make, args.states)
         plain, fast = [], []
         for _ in range(args.rounds):
             plain.append(microseconds(lambda env: MiniGridEnv.gen_obs(env)["image"], envs))
             fast.append(microseconds(agent_view, envs))
-        print(f"{name + ' observation':46s} {statistics.median(plain):10.1f} {statistics.median(fast):13.1f} "
+        print(f"{name + ' observation':46s} {statistics.median(plain):11.1f} {statistics.median(fast):16.1f} "
               f"{statistics.median(p / f for p, f in zip(plain, fast)):6.2f}")
     env = gym.make(STEP_ID)
     actions = [np.array([i % 2, a]) for i, a in enumerate(np.random.default_rng(0).integers(3, size=args.states))]
-    fast_gen_obs = FastAgentView.gen_obs
+    fast_methods = {name: getattr(FastAgentView, name) for name in STEP_METHODS}
     plain, fast = [], []
     try:
         for _ in range(args.rounds):
-            FastAgentView.gen_obs = MiniGridEnv.gen_obs  # the same env, observing through MiniGrid's view
+            for name in STEP_METHODS:  # the same env, through MiniGrid's view and placement
+                setattr(FastAgentView, name, getattr(MiniGridEnv, name))
             plain.append(1e6 / steps_per_second(env, actions))
-            FastAgentView.gen_obs = fast_gen_obs
+            for name, method in fast_methods.items():
+                setattr(FastAgentView, name, method)
             fast.append(1e6 / steps_per_second(env, actions))
     finally:
-        FastAgentView.gen_obs = fast_gen_obs
-    print(f"{STEP_ID + ' step':46s} {statistics.median(plain):10.1f} {statistics.median(fast):13.1f} "
+        for name, method in fast_methods.items():
+            setattr(FastAgentView, name, method)
+    print(f"{STEP_ID + ' step':46s} {statistics.median(plain):11.1f} {statistics.median(fast):16.1f} "
           f"{statistics.median(p / f for p, f in zip(plain, fast)):6.2f}")
 
 
