@@ -13,8 +13,9 @@ return plus one against env steps and frames (4 a step): the kills of an episode
 the agent's death, as every episode here does once it lasts less than the game's 2100 tics. The
 table adds, for each evaluated seed, the kills an episode (its positive rewards) over the
 evaluation's episodes, from its traces. The forks
-(``results/vizdoom_seeds/forks/<objective>/seed<S>``, 100k steps; ``forks_300k``, 300k) are
-tabulated by their kills as a share of their seed's base, their prediction rate and the energy they
+(``results/vizdoom_seeds/forks/<objective>/seed<S>``, 100k steps; ``forks_300k``, 300k; and
+``forks_grey60x80_24_48_48_bf16``, 100k steps from the bfloat16 bases, on their settings) are
+tabulated by their kills as a share of those of the base each was forked from, their prediction rate and the energy they
 save, over seeds, with the env steps, frames and minutes each seed trained.
 
     python benchmarks/reproduce/vizdoom_seeds.py
@@ -36,7 +37,8 @@ from opcost_gym.experiment import RunFolder, read_traces  # noqa: E402
 from opcost_gym.experiment.seeds import interval_text, over_seeds  # noqa: E402
 from seeds_table import energy_saved, last_logged  # noqa: E402
 
-RESULTS = Path(__file__).resolve().parents[1] / "results" / "vizdoom_seeds"
+REPO = Path(__file__).resolve().parents[2]
+RESULTS = REPO / "benchmarks" / "results" / "vizdoom_seeds"
 BASES = {"base": "today's settings", "base_grey60x80_4epochs": "grey 60x80, 16 envs, subprocesses",
          "base_grey60x80_narrow": "grey 60x80, 16 envs, subprocesses, CNN 16-32-32",
          "base_grey60x80_24_48_48": "grey 60x80, 16 envs, subprocesses, CNN 24-48-48",
@@ -76,8 +78,7 @@ def stats(values: list[float]) -> str:
 
 
 def fork_table(forks: Path) -> list[str]:
-    base = {RunFolder(run).read_config().seed: mean_kills(run)
-            for run in sorted((RESULTS / "base").glob("lam0_seed*")) if RunFolder(run).traces_file.is_file()}
+    """A row per objective; each fork's kills as a share of those of the base it was forked from."""
     lines = ["| objective | seeds | kills, share of the base's: mean [95% CI] · lowest | prediction rate: the same | "
              "energy saved: the same | per seed (kills @ prediction, base kills) | final λ, per seed | env steps (frames) | "
              "train min per seed |", "|---|---|---|---|---|---|---|---|---|"]
@@ -89,13 +90,14 @@ def fork_table(forks: Path) -> list[str]:
         reports = [RunFolder(run).read_eval() for run in runs]
         seeds = [config.seed for config in configs]
         fork_kills = [mean_kills(run) for run in runs]
-        shares = [k / base[seed] for k, seed in zip(fork_kills, seeds)]
+        base_kills = [mean_kills(REPO / config.fork_from) for config in configs]
+        shares = [k / b for k, b in zip(fork_kills, base_kills)]
         rates = [report["prediction_rate"]["mean"] for report in reports]
         saved = [energy_saved(report, config.k) for report, config in zip(reports, configs)]
         steps = configs[0].steps
         minutes = sum(RunFolder(run).read_summary()["train_seconds"] for run in runs) / 60 / len(runs)
         lams = [last_logged(run, "opcost/lam") for run in runs]
-        per_seed = ", ".join(f"{seed}: {k:.2f} @ {r:.2f} ({base[seed]:.2f})" for seed, k, r in zip(seeds, fork_kills, rates))
+        per_seed = ", ".join(f"{seed}: {k:.2f} @ {r:.2f} ({b:.2f})" for seed, k, r, b in zip(seeds, fork_kills, rates, base_kills))
         lines.append(f"| {group.name} | {len(runs)} | {stats(shares)} | {stats(rates)} | {stats(saved)} | {per_seed} | "
                      f"{', '.join(f'{lam:.3f}' for lam in lams)} | {steps / 1000:.0f}k ({steps * FRAME_SKIP / 1e6:.1f}M) | "
                      f"{minutes:.0f} |")
