@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import math
-
 from functools import cache
 from typing import Any
 
