@@ -54,8 +54,8 @@ class StreamOutputs(NamedTuple):
 
 class UncheckedMultiCategorical(MultiCategoricalDistribution):
     """SB3's ``MultiCategoricalDistribution`` with torch's argument checks off in its ``Categorical``s:
-    the same values; the rollout step's forward pass about 8% faster (measured on ViZDoom). NaN logits still fail, at
-    sampling."""
+    the same values, and the rollout step's forward pass about 8% faster (measured on ViZDoom). NaN
+    logits still fail, at sampling."""
 
     def proba_distribution(self, action_logits: th.Tensor) -> UncheckedMultiCategorical:
         self.distribution = [Categorical(logits=split, validate_args=False)
