@@ -41,6 +41,7 @@ TODAY = {"n_envs": 8, "n_steps": 128, "batch_size": 256, "n_epochs": 4, "grey": 
          "pixel_dtype": "float32"}
 NARROW = (16, 32, 32)
 THREE_QUARTERS = (24, 48, 48)
+GREY_SET = {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True}  # the levers that keep the learning
 SETTINGS = {
     "today (8 envs, n_steps 128, batch 256, 4 epochs, colour)": {},
     "grey": {"grey": True},
@@ -51,26 +52,19 @@ SETTINGS = {
     "CNN 16-32-32 (the Nature CNN's widths halved)": {"pixel_channels": NARROW},
     "envs in subprocesses": {"subprocess": True},
     "envs in subprocesses, 2 torch threads": {"subprocess": True, "threads": 2},
-    "grey, 16 envs, subprocesses": {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True},
-    "grey, 16 envs, subprocesses, CNN 16-32-32":
-        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_channels": NARROW},
-    "grey, 16 envs, subprocesses, CNN 24-48-48":
-        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_channels": THREE_QUARTERS},
+    "grey, 16 envs, subprocesses": GREY_SET,
+    "grey, 16 envs, subprocesses, CNN 16-32-32": {**GREY_SET, "pixel_channels": NARROW},
+    "grey, 16 envs, subprocesses, CNN 24-48-48": {**GREY_SET, "pixel_channels": THREE_QUARTERS},
     "CNN in bfloat16": {"pixel_dtype": "bfloat16"},
-    "grey, 16 envs, subprocesses, CNN in bfloat16":
-        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_dtype": "bfloat16"},
+    "grey, 16 envs, subprocesses, CNN in bfloat16": {**GREY_SET, "pixel_dtype": "bfloat16"},
     "grey, 16 envs, subprocesses, CNN 24-48-48 in bfloat16":
-        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "pixel_channels": THREE_QUARTERS,
-         "pixel_dtype": "bfloat16"},
-    "grey, 16 envs, subprocesses, 2 torch threads":
-        {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True, "threads": 2},
-    "grey, 2 epochs, batch 1024, 16 envs, subprocesses":
-        {"grey": True, "n_epochs": 2, "batch_size": 1024, "n_envs": 16, "n_steps": 64, "subprocess": True},
-    "grey 30x40, 16 envs, subprocesses":
-        {"grey": True, "downscale": 4, "n_envs": 16, "n_steps": 64, "subprocess": True},
-    "grey 30x40, 2 epochs, 16 envs, subprocesses":
-        {"grey": True, "downscale": 4, "n_epochs": 2, "n_envs": 16, "n_steps": 64, "subprocess": True},
+        {**GREY_SET, "pixel_channels": THREE_QUARTERS, "pixel_dtype": "bfloat16"},
+    "grey, 16 envs, subprocesses, 2 torch threads": {**GREY_SET, "threads": 2},
+    "grey, 2 epochs, batch 1024, 16 envs, subprocesses": {**GREY_SET, "n_epochs": 2, "batch_size": 1024},
+    "grey 30x40, 16 envs, subprocesses": {**GREY_SET, "downscale": 4},
+    "grey 30x40, 2 epochs, 16 envs, subprocesses": {**GREY_SET, "downscale": 4, "n_epochs": 2},
 }
+
 
 
 def steps_per_second(setting: dict, steps: int) -> float:
