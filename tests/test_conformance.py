@@ -278,7 +278,7 @@ def test_downscale_screen_is_the_floor_of_each_blocks_mean(factor):
     np.testing.assert_array_equal(env.last_screen, small)
 
 
-@pytest.mark.parametrize("factor", [1, 2])
+@pytest.mark.parametrize("factor", [1, 2, 4])
 def test_grey_downscale_screen_is_the_floor_of_each_blocks_mean_over_the_colours(factor):
     space = spaces.Box(0, 255, (8, 12, 3), np.uint8)
     env = DownscaleScreen(SpaceEnv(spaces.Dict({"screen": space}), spaces.Discrete(2)), factor=factor, grey=True)
@@ -287,6 +287,21 @@ def test_grey_downscale_screen_is_the_floor_of_each_blocks_mean_over_the_colours
     small = env.observation({"screen": screen})["screen"]
     assert env.observation_space["screen"].shape == (8 // factor, 12 // factor, 1) == small.shape
     np.testing.assert_array_equal(small[..., 0], np.floor(means))
+
+
+@pytest.mark.parametrize("grey", [False, True])
+@pytest.mark.parametrize("factor", [8, 16])
+def test_downscale_screen_sums_large_white_blocks_without_overflow(factor, grey):
+    space = spaces.Box(0, 255, (16, 32, 3), np.uint8)
+    env = DownscaleScreen(SpaceEnv(spaces.Dict({"screen": space}), spaces.Discrete(2)), factor=factor, grey=grey)
+    screen = np.full(space.shape, 255, np.uint8)
+    screen[0, 0] = 0  # one dark pixel: the top-left block falls below 255
+    axes = (1, 3, 4) if grey else (1, 3)
+    means = screen.reshape(16 // factor, factor, 32 // factor, factor, 3).mean(axis=axes)
+    means = means.reshape(env.observation_space["screen"].shape)
+    small = env.observation({"screen": screen})["screen"]
+    np.testing.assert_array_equal(small, np.floor(means))
+    assert small[0, 0, 0] < 255 == small.max()
 
 
 def test_scale_game_variables_divides_by_the_full_values_and_checks_them():
