@@ -1,12 +1,14 @@
 """OpCostPolicy, OpCostPPO and the callbacks."""
 
 import csv
+import warnings
 from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
 from sb3_contrib import RecurrentPPO
 from stable_baselines3.common.distributions import MultiCategoricalDistribution
 from stable_baselines3.common.env_util import make_vec_env
@@ -18,6 +20,7 @@ from opcost_gym import OpCostWrapper
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.policy import UncheckedMultiCategorical, run_in_segments
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer, gae
+from opcost_gym.sb3.torch_layers import PerceptionEncoder
 from tests.envs import TickEnv
 
 REGISTERED_IDS = sorted(
@@ -817,7 +820,7 @@ def vizdoom_screens(steps: int) -> th.Tensor:
 def test_a_bfloat16_pixel_encoder_computes_the_float32_one_to_bfloat16_precision(tmp_path):
     model = screen_model(tmp_path, pixel_dtype="bfloat16")
     bfloat16 = model.policy.encoder.encoders["screen"]
-    assert bfloat16.bfloat16  # kept through save and load
+    assert bfloat16.autocast_bfloat16  # kept through save and load
     float32 = OpCostPolicy(model.observation_space, model.action_space, lambda _: 1e-3,
                            hidden_size=16).encoder.encoders["screen"]
     float32.load_state_dict(bfloat16.state_dict())
@@ -834,6 +837,25 @@ def test_a_bfloat16_pixel_encoder_computes_the_float32_one_to_bfloat16_precision
     for exact, low in zip(outputs["float32"], outputs["bfloat16"]):
         assert not th.equal(exact, low)  # it did run in bfloat16
         assert (exact - low).abs().max() < 0.02 * exact.abs().max()  # measured: 0.4% to 0.6%
+
+
+@pytest.mark.parametrize("capabilities, warns", [
+    ({"cpu_name": "Test CPU", "avx2": True, "avx512_bf16": False}, True),
+    ({"cpu_name": "Test CPU", "avx512_bf16": True}, False),
+    ({"cpu_name": "Test CPU", "amx_bf16": True}, False),
+])
+def test_a_bfloat16_pixel_encoder_warns_on_a_cpu_without_bfloat16_instructions(monkeypatch, capabilities, warns):
+    monkeypatch.setattr(th.cpu, "get_capabilities", lambda: capabilities)
+    screen = spaces.Dict({"screen": spaces.Box(0, 255, (60, 80, 1), np.uint8)})
+    grid = spaces.Dict({"image": spaces.Box(0, 10, (7, 7, 3), np.uint8)})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        PerceptionEncoder(screen, ["screen"], 32, pixel_dtype="bfloat16")
+        PerceptionEncoder(grid, ["image"], 32, pixel_dtype="bfloat16")  # no pixels: nothing runs in bfloat16
+        PerceptionEncoder(screen, ["screen"], 32)
+    messages = [str(w.message) for w in caught]
+    assert messages == (["pixel_dtype='bfloat16' on a CPU without bfloat16 instructions (Test CPU): torch emulates "
+                         "them and the pixel CNN runs several times slower than in float32"] if warns else [])
 
 
 def test_the_unchecked_distribution_gives_sb3s_values():

@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -23,6 +24,12 @@ GRID_MAX_SIDE = 16  # images no larger than this a side are symbolic grids (Mini
 NATURE_MIN_SIDE = 36  # the smallest side on which the Nature CNN's three kernels fit
 NATURE_CHANNELS = (32, 64, 64)
 PIXEL_DTYPES = ("float32", "bfloat16")
+
+
+def cpu_has_bfloat16() -> bool:
+    """Whether this CPU has bfloat16 instructions: AVX-512 BF16 or AMX on x86, BF16 on ARM."""
+    capabilities = th.cpu.get_capabilities()
+    return any(capabilities.get(name, False) for name in ("avx512_bf16", "amx_bf16", "bf16"))
 
 
 def _output_size(net: nn.Module, channels: int, height: int, width: int) -> int:
@@ -77,12 +84,12 @@ class _ImageInput(nn.Module):
         self.cnn = cnn.to(memory_format=th.channels_last) if bfloat16 else cnn
         self.scale = scale
         self.channels_last = channels_last
-        self.bfloat16 = bfloat16
+        self.autocast_bfloat16 = bfloat16  # not ``bfloat16``: that is nn.Module's cast
 
     def forward(self, image: th.Tensor) -> th.Tensor:
         image = image.float() * self.scale
         image = image.permute(0, 3, 1, 2) if self.channels_last else image
-        if not self.bfloat16:
+        if not self.autocast_bfloat16:
             return self.cnn(image)
         with th.autocast("cpu", dtype=th.bfloat16):
             return self.cnn(image.contiguous(memory_format=th.channels_last)).float()
@@ -125,6 +132,11 @@ class PerceptionEncoder(nn.Module):
                 size = 64
                 encoders[key] = nn.Sequential(nn.Linear(spaces.flatdim(space), size), nn.Tanh())
             total += size
+        in_bfloat16 = any(isinstance(encoder, _ImageInput) and encoder.autocast_bfloat16 for encoder in encoders.values())
+        if in_bfloat16 and not cpu_has_bfloat16():
+            warnings.warn(f"pixel_dtype='bfloat16' on a CPU without bfloat16 instructions "
+                          f"({th.cpu.get_capabilities().get('cpu_name', 'unknown')}): torch emulates them and "
+                          "the pixel CNN runs several times slower than in float32", stacklevel=2)
         self.encoders = nn.ModuleDict(encoders)
         self.fuse = nn.Sequential(nn.Linear(total, latent_dim), nn.Tanh())
 
