@@ -34,16 +34,14 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 import opcost_gym  # noqa: F401  (registers the ids)
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
 from opcost_gym.sb3.torch_layers import NATURE_CHANNELS
-from opcost_gym.sb3.vec_env import GroupedSubprocVecEnv
 
 ENV_ID = "OpCost-Vizdoom-DefendCenter-v1"
 TODAY = {"n_envs": 8, "n_steps": 128, "batch_size": 256, "n_epochs": 4, "grey": False, "downscale": 2,
-         "vec_env": "dummy", "threads": 1, "pixel_channels": NATURE_CHANNELS,
+         "subprocess": False, "threads": 1, "pixel_channels": NATURE_CHANNELS,
          "pixel_dtype": "float32"}
-VEC_ENVS = {"dummy": DummyVecEnv, "subprocess": SubprocVecEnv, "grouped": GroupedSubprocVecEnv}
 NARROW = (16, 32, 32)
 THREE_QUARTERS = (24, 48, 48)
-GREY_SET = {"grey": True, "n_envs": 16, "n_steps": 64, "vec_env": "subprocess"}  # the levers that keep the learning
+GREY_SET = {"grey": True, "n_envs": 16, "n_steps": 64, "subprocess": True}  # the levers that keep the learning
 SETTINGS = {
     "today (8 envs, n_steps 128, batch 256, 4 epochs, colour)": {},
     "grey": {"grey": True},
@@ -52,8 +50,8 @@ SETTINGS = {
     "batch 1024": {"batch_size": 1024},
     "16 envs, n_steps 64": {"n_envs": 16, "n_steps": 64},
     "CNN 16-32-32 (the Nature CNN's widths halved)": {"pixel_channels": NARROW},
-    "envs in subprocesses": {"vec_env": "subprocess"},
-    "envs in subprocesses, 2 torch threads": {"vec_env": "subprocess", "threads": 2},
+    "envs in subprocesses": {"subprocess": True},
+    "envs in subprocesses, 2 torch threads": {"subprocess": True, "threads": 2},
     "grey, 16 envs, subprocesses": GREY_SET,
     "grey, 16 envs, subprocesses, CNN 16-32-32": {**GREY_SET, "pixel_channels": NARROW},
     "grey, 16 envs, subprocesses, CNN 24-48-48": {**GREY_SET, "pixel_channels": THREE_QUARTERS},
@@ -61,10 +59,8 @@ SETTINGS = {
     "grey, 16 envs, subprocesses, CNN in bfloat16": {**GREY_SET, "pixel_dtype": "bfloat16"},
     "grey, 16 envs, subprocesses, CNN 24-48-48 in bfloat16":
         {**GREY_SET, "pixel_channels": THREE_QUARTERS, "pixel_dtype": "bfloat16"},
-    "grey, 16 envs in 2 worker processes": {**GREY_SET, "vec_env": "grouped"},
-    "grey, 16 envs in 2 worker processes, CNN 24-48-48": {**GREY_SET, "vec_env": "grouped", "pixel_channels": THREE_QUARTERS},
-    "grey, 16 envs in 2 worker processes, CNN 24-48-48, batch 512":
-        {**GREY_SET, "vec_env": "grouped", "pixel_channels": THREE_QUARTERS, "batch_size": 512},
+    "grey, 16 envs, subprocesses, CNN 24-48-48, batch 512":
+        {**GREY_SET, "pixel_channels": THREE_QUARTERS, "batch_size": 512},
     "grey, 16 envs, subprocesses, CNN 24-48-48 in bfloat16, batch 512":
         {**GREY_SET, "pixel_channels": THREE_QUARTERS, "pixel_dtype": "bfloat16", "batch_size": 512},
     "grey, 16 envs, subprocesses, 2 torch threads": {**GREY_SET, "threads": 2},
@@ -79,7 +75,7 @@ def steps_per_second(setting: dict, steps: int) -> float:
     s = {**TODAY, **setting}
     th.set_num_threads(s["threads"])
     env = make_vec_env(ENV_ID, n_envs=s["n_envs"], seed=0, env_kwargs={"grey": s["grey"], "downscale": s["downscale"]},
-                       vec_env_cls=VEC_ENVS[s["vec_env"]], vec_env_kwargs={"n_processes": 2} if s["vec_env"] == "grouped" else None)
+                       vec_env_cls=SubprocVecEnv if s["subprocess"] else DummyVecEnv)
     model = OpCostPPO(OpCostPolicy, env, n_steps=s["n_steps"], batch_size=s["batch_size"], n_epochs=s["n_epochs"],
                       seed=0, device="cpu", hold_gate=True,
                       policy_kwargs=dict(encoder_kwargs={"pixel_channels": s["pixel_channels"],

@@ -1,5 +1,6 @@
 """OpCostPolicy, OpCostPPO and the callbacks."""
 
+import copy
 import csv
 import warnings
 from types import SimpleNamespace
@@ -837,6 +838,27 @@ def test_a_bfloat16_pixel_encoder_computes_the_float32_one_to_bfloat16_precision
     for exact, low in zip(outputs["float32"], outputs["bfloat16"]):
         assert not th.equal(exact, low)  # it did run in bfloat16
         assert (exact - low).abs().max() < 0.02 * exact.abs().max()  # measured: 0.4% to 0.6%
+
+
+def test_a_grey_screens_encoder_runs_in_channels_last_memory_and_computes_the_plain_one(tmp_path):
+    grey = screen_model(tmp_path).policy.encoder.encoders["screen"]
+    assert grey.channels_last_memory and not grey.autocast_bfloat16
+    assert all(conv.weight.is_contiguous(memory_format=th.channels_last)
+               for conv in grey.cnn if isinstance(conv, th.nn.Conv2d))
+    plain = copy.deepcopy(grey)
+    plain.channels_last_memory = False
+    plain.cnn = plain.cnn.to(memory_format=th.contiguous_format)
+    screens = vizdoom_screens(16).permute(0, 3, 1, 2)
+    outputs = {}
+    for name, encoder in (("channels last", grey), ("plain", plain)):
+        out = encoder(screens)
+        out.square().sum().backward()
+        outputs[name] = out.detach(), encoder.cnn[0].weight.grad.contiguous()
+    for fast, exact in zip(outputs["channels last"], outputs["plain"]):
+        th.testing.assert_close(fast, exact, rtol=1e-4, atol=1e-5 * exact.abs().max().item())
+    colour = PerceptionEncoder(spaces.Dict({"screen": spaces.Box(0, 255, (60, 80, 3), np.uint8)}), ["screen"],
+                               32).encoders["screen"]
+    assert not colour.channels_last_memory and colour.cnn[0].weight.is_contiguous()
 
 
 @pytest.mark.parametrize("capabilities, warns", [

@@ -48,10 +48,9 @@ class TrainConfig:
     n_envs: int = 8
     """Envs stepped in parallel."""
     subprocess_envs: bool = False
-    """Step the envs in worker processes, one a core, each stepping its share of them in turn
-    (``GroupedSubprocVecEnv``: the same outputs as envs in this process), so the envs use every
-    core; it pays where an env step costs more than the pipe to it (ViZDoom, not MiniGrid). Such
-    envs are made anew on ``--resume``."""
+    """Step each env in a worker process of its own (SB3's ``SubprocVecEnv``), so envs and learner
+    share the cores; it pays where an env step costs more than the pipe to it (ViZDoom, not MiniGrid).
+    Such envs are made anew on ``--resume``."""
     lam: float = 0.0
     """Weight of the operation reward once the bonus is on."""
     bonus_after: float | None = None

@@ -20,13 +20,12 @@ import torch as th
 from sb3_contrib import RecurrentPPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from opcost_gym.experiment.checkpoint import Checkpoint, restore
 from opcost_gym.experiment.config import TrainConfig, make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
-from opcost_gym.sb3 import (BonusSchedule, ConstrainedLam, GroupedSubprocVecEnv, OpCostMetrics, OpCostPolicy, OpCostPPO,
-                            StopWhenSolved)
+from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.callbacks import CONSTRAINTS
 
 __all__ = ["train", "load_model", "use_threads", "ALGO_CLASSES"]
@@ -190,7 +189,7 @@ def _stage_envs(run: RunFolder, stages: list[TrainConfig], stage: int, seed: int
         seed=seed,
         monitor_dir=str(run.monitor_dir if final else run.monitor_dir / f"stage{stage}"),
         monitor_kwargs={"override_existing": not append},
-        vec_env_cls=GroupedSubprocVecEnv if stages[stage].subprocess_envs else DummyVecEnv,
+        vec_env_cls=SubprocVecEnv if stages[stage].subprocess_envs else DummyVecEnv,
     )
 
 

@@ -76,12 +76,15 @@ def small_pixel_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, 
 
 class _ImageInput(nn.Module):
     """An image (channels last, or first where SB3's ``VecTransposeImage`` moved them) to the CNN's
-    channels-first float input; with ``bfloat16`` the CNN runs under bfloat16 autocast, on weights and
-    inputs in torch's channels-last memory format (what oneDNN's bfloat16 kernels read)."""
+    channels-first float input. With ``channels_last_memory`` the CNN's weights and inputs are in
+    torch's channels-last memory format (faster oneDNN kernels for some shapes); with ``bfloat16``
+    (which needs that format) the CNN runs under bfloat16 autocast."""
 
-    def __init__(self, cnn: nn.Module, scale: float, channels_last: bool, bfloat16: bool = False):
+    def __init__(self, cnn: nn.Module, scale: float, channels_last: bool, bfloat16: bool = False,
+                 channels_last_memory: bool = False):
         super().__init__()
-        self.cnn = cnn.to(memory_format=th.channels_last) if bfloat16 else cnn
+        self.channels_last_memory = channels_last_memory or bfloat16
+        self.cnn = cnn.to(memory_format=th.channels_last) if self.channels_last_memory else cnn
         self.scale = scale
         self.channels_last = channels_last
         self.autocast_bfloat16 = bfloat16  # not ``bfloat16``: that is nn.Module's cast
@@ -89,10 +92,12 @@ class _ImageInput(nn.Module):
     def forward(self, image: th.Tensor) -> th.Tensor:
         image = image.float() * self.scale
         image = image.permute(0, 3, 1, 2) if self.channels_last else image
+        if self.channels_last_memory:
+            image = image.contiguous(memory_format=th.channels_last)
         if not self.autocast_bfloat16:
             return self.cnn(image)
         with th.autocast("cpu", dtype=th.bfloat16):
-            return self.cnn(image.contiguous(memory_format=th.channels_last)).float()
+            return self.cnn(image).float()
 
 
 class PerceptionEncoder(nn.Module):
@@ -126,8 +131,11 @@ class PerceptionEncoder(nn.Module):
                     cnn, size = nature_cnn(channels, height, width, pixel_channels)
                 else:
                     cnn, size = small_pixel_cnn(channels, height, width)
+                # channels-last memory for one-channel screens: measured 2.2x faster forward and backward
+                # on an AVX2 CPU (the Nature CNN, 24-48-48, 60x80, batch 256); not on colour ones
                 encoders[key] = _ImageInput(cnn, 1.0 / 255.0 if pixels else 1.0, channels_last,
-                                            bfloat16=pixels and pixel_dtype == "bfloat16")
+                                            bfloat16=pixels and pixel_dtype == "bfloat16",
+                                            channels_last_memory=pixels and channels == 1)
             else:
                 size = 64
                 encoders[key] = nn.Sequential(nn.Linear(spaces.flatdim(space), size), nn.Tanh())
