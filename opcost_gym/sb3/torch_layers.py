@@ -108,7 +108,8 @@ class PerceptionEncoder(nn.Module):
     or ``small_pixel_cnn`` where a side is under 36), anything else is flattened (Discrete and
     MultiDiscrete one-hot) through a 64-unit MLP. ``pixel_channels`` sets the Nature CNN's widths;
     ``pixel_dtype="bfloat16"`` runs the pixel CNNs in bfloat16 (fast on CPUs with AVX-512 BF16 or AMX,
-    slow on others; the weights stay float32).
+    slow on others, with a warning; the weights stay float32). The CNNs of one-channel screens run in
+    channels-last memory.
     """
 
     def __init__(self, observation_space: spaces.Dict, keys: list[str], latent_dim: int,
