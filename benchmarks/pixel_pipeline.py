@@ -3,7 +3,8 @@
 * Block means (``DownscaleScreen``): the per-offset uint32 sums it used before against the whole-row
   and strided-slice uint16 sums it uses now, on random 120x160x3 screens (the outputs checked equal).
 * The pixel CNN's forward and backward on a batch: plain (contiguous) memory against channels-last,
-  for colour and grey screens and two widths, float32, one torch thread.
+  for colour and grey screens, two widths and the small CNN of 30x40 screens, float32, one torch
+  thread.
 
     python benchmarks/pixel_pipeline.py --repeats 20 --cnn-repeats 5
 """
@@ -17,7 +18,7 @@ import numpy as np
 import torch as th
 
 from opcost_gym.envs.vizdoom import _block_mean
-from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, nature_cnn
+from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, nature_cnn, small_pixel_cnn
 
 
 def former_block_mean(screen: np.ndarray, factor: int, grey: bool) -> np.ndarray:
@@ -45,10 +46,7 @@ def block_means(repeats: int) -> None:
             print(f"{name:40s} {times[0]:10.1f} {times[1]:8.1f} {times[0] / times[1]:6.2f}")
 
 
-def cnn_forward_backward_ms(channels: int, widths: tuple[int, ...], channels_last: bool, batch: int,
-                            repeats: int) -> float:
-    cnn, _ = nature_cnn(channels, 60, 80, widths)
-    images = th.rand(batch, channels, 60, 80)
+def cnn_forward_backward_ms(cnn: th.nn.Module, images: th.Tensor, channels_last: bool, repeats: int) -> float:
     if channels_last:
         cnn, images = cnn.to(memory_format=th.channels_last), images.contiguous(memory_format=th.channels_last)
 
@@ -61,11 +59,14 @@ def cnn_forward_backward_ms(channels: int, widths: tuple[int, ...], channels_las
 
 def cnns(repeats: int, batch: int) -> None:
     print(f"\n{f'CNN forward and backward, batch {batch}':40s} {'plain ms':>10s} {'ch-last':>8s} {'ratio':>6s}")
-    for channels in (3, 1):
-        for widths in (NATURE_CHANNELS, (24, 48, 48)):
-            plain, last = (cnn_forward_backward_ms(channels, widths, fmt, batch, repeats) for fmt in (False, True))
-            name = f"{'colour' if channels == 3 else 'grey'} 60x80, {'-'.join(map(str, widths))}"
-            print(f"{name:40s} {plain:10.1f} {last:8.1f} {plain / last:6.2f}")
+    nets = {f"{'colour' if c == 3 else 'grey'} 60x80, {'-'.join(map(str, widths))}":
+            (lambda c=c, widths=widths: nature_cnn(c, 60, 80, widths)[0], (c, 60, 80))
+            for c in (3, 1) for widths in (NATURE_CHANNELS, (24, 48, 48))}
+    nets["grey 30x40, the small CNN"] = (lambda: small_pixel_cnn(1, 30, 40)[0], (1, 30, 40))
+    for name, (build, shape) in nets.items():
+        images = th.rand(batch, *shape)
+        plain, last = (cnn_forward_backward_ms(build(), images, fmt, repeats) for fmt in (False, True))
+        print(f"{name:40s} {plain:10.1f} {last:8.1f} {plain / last:6.2f}")
 
 
 def main() -> None:
