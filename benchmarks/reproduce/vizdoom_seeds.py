@@ -7,7 +7,8 @@ speed levers of ``benchmarks/vizdoom_speed.py``: a grey screen and 16 envs of ``
 subprocesses, at 60x80 (``base_grey60x80_4epochs``; with the Nature CNN's widths halved,
 ``--pixel-channels '[16, 32, 32]'``, ``base_grey60x80_narrow``, and at three quarters,
 ``base_grey60x80_24_48_48``, and that in bfloat16, ``--pixel-dtype bfloat16``,
-``base_grey60x80_24_48_48_bf16``) and at 30x40 (``base_fast_4epochs``), each also with 2 epochs instead
+``base_grey60x80_24_48_48_bf16``; and in float32 on a second machine, an AVX2 CPU, after the grey
+CNN moved to channels-last memory, ``base_grey60x80_24_48_48_channels_last``) and at 30x40 (``base_fast_4epochs``), each also with 2 epochs instead
 of 4 (``base_grey60x80``, ``base_fast``). The figure shows the rolling mean over 100 episodes of the
 return plus one against env steps and frames (4 a step): the kills of an episode where it ends in
 the agent's death, as every episode here does once it lasts less than the game's 2100 tics. The
@@ -43,6 +44,8 @@ BASES = {"base": "today's settings", "base_grey60x80_4epochs": "grey 60x80, 16 e
          "base_grey60x80_narrow": "grey 60x80, 16 envs, subprocesses, CNN 16-32-32",
          "base_grey60x80_24_48_48": "grey 60x80, 16 envs, subprocesses, CNN 24-48-48",
          "base_grey60x80_24_48_48_bf16": "grey 60x80, 16 envs, subprocesses, CNN 24-48-48 in bfloat16",
+         "base_grey60x80_24_48_48_channels_last":
+             "grey 60x80, 16 envs, subprocesses, CNN 24-48-48 channels-last (second machine)",
          "base_grey60x80": "grey 60x80, 2 epochs, 16 envs, subprocesses",
          "base_fast_4epochs": "grey 30x40, 16 envs, subprocesses",
          "base_fast": "grey 30x40, 2 epochs, 16 envs, subprocesses"}
@@ -107,8 +110,9 @@ def fork_table(forks: Path) -> list[str]:
 def main() -> None:
     argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     runs = {name: sorted(path.parent for path in (RESULTS / name).glob("lam0_seed*/config.json")) for name in BASES}
-    fig, axes = plt.subplots(1, 2, figsize=(12, 7))
-    for (name, settings), style in zip(BASES.items(), ("-", "--", ":", "-.", (0, (1, 4)), (0, (5, 1)), (0, (3, 1, 1, 1)), (0, (1, 1)))):
+    fig, axes = plt.subplots(1, 2, figsize=(12, 9))
+    styles = ("-", "--", ":", "-.", (0, (1, 4)), (0, (5, 1)), (0, (3, 1, 1, 1)), (0, (1, 1)), (0, (6, 2, 1, 2)))
+    for (name, settings), style in zip(BASES.items(), styles, strict=True):
         for run, colour in zip(runs[name], ("C0", "C1", "C2")):
             steps, values = curve(run)
             for ax, scale in zip(axes, (1, FRAME_SKIP)):
@@ -117,9 +121,9 @@ def main() -> None:
         ax.set_xlabel(label)
         ax.set_ylabel("kills an episode (return + 1, rolling mean of 100)")
         ax.grid(alpha=0.3)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=7)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=2, fontsize=7)
     fig.suptitle("ViZDoom defend_the_center, lam = 0, the gate held at observe", fontsize=10)
-    fig.tight_layout(rect=(0, 0.25, 1, 1))
+    fig.tight_layout(rect=(0, 0.27, 1, 1))
     figure = RESULTS / "base_learning_curves.png"
     fig.savefig(figure, dpi=100)
     print(f"wrote {figure}")

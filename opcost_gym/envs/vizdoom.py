@@ -48,8 +48,8 @@ class DownscaleScreen(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
 
 def _block_mean(screen: np.ndarray, factor: int, grey: bool) -> np.ndarray:
     """The floor of the mean of each ``factor`` x ``factor`` block of ``screen`` (height, width,
-    channels; uint8), over its channels too with ``grey``: integer sums of whole rows and strided
-    slices, five times faster than summing the blocks' pixels one offset at a time."""
+    channels; uint8), over its channels too with ``grey``: integer sums of whole rows, then strided
+    slices (``benchmarks/pixel_pipeline.py``: 4.6x the former per-offset sums on a grey screen)."""
     h, w, c = screen.shape
     f = factor
     count = f * f * (c if grey else 1)

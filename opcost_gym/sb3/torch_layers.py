@@ -132,8 +132,8 @@ class PerceptionEncoder(nn.Module):
                     cnn, size = nature_cnn(channels, height, width, pixel_channels)
                 else:
                     cnn, size = small_pixel_cnn(channels, height, width)
-                # channels-last memory for one-channel screens: measured 2.2x faster forward and backward
-                # on an AVX2 CPU (the Nature CNN, 24-48-48, 60x80, batch 256); not on colour ones
+                # channels-last memory for one-channel screens: 1.3x to 2.2x faster forward and backward on
+                # an AVX2 CPU, 0.9x to 1.3x on colour ones (benchmarks/pixel_pipeline.py)
                 encoders[key] = _ImageInput(cnn, 1.0 / 255.0 if pixels else 1.0, channels_last,
                                             bfloat16=pixels and pixel_dtype == "bfloat16",
                                             channels_last_memory=pixels and channels == 1)
