@@ -9,8 +9,9 @@ subprocesses, at 60x80 (``base_grey60x80_4epochs``; with the Nature CNN's widths
 ``base_grey60x80_24_48_48``, and that in bfloat16, ``--pixel-dtype bfloat16``,
 ``base_grey60x80_24_48_48_bf16``; and in float32 on a second machine, an AVX2 CPU, after the grey
 CNN moved to channels-last memory, ``base_grey60x80_24_48_48_channels_last``) and at 30x40
-(``base_fast_4epochs``), each also with 2 epochs instead of 4 (``base_grey60x80``, ``base_fast``). The figure shows the rolling mean over 100 episodes of the
-return plus one against env steps and frames (4 a step): the kills of an episode where it ends in
+(``base_fast_4epochs``), each also with 2 epochs instead of 4 (``base_grey60x80``, ``base_fast``).
+The figure shows the rolling mean over 100 episodes of the return plus one against env steps and
+frames (4 a step): the kills of an episode where it ends in
 the agent's death, as every episode here does once it lasts less than the game's 2100 tics. The
 table adds, for each evaluated seed, the kills an episode (its positive rewards) over the
 evaluation's episodes, from its traces. The forks
