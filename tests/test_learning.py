@@ -22,11 +22,14 @@ def evaluate(model, env_id: str, episodes: int = 20) -> tuple[float, float]:
 
 
 @pytest.mark.slow
-def test_bonus_after_success_teaches_prediction_where_it_suffices():
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bonus_after_success_teaches_prediction_where_it_suffices(seed):
     # Empty-5x5 has one fixed layout: after the first observation the route needs no more looking.
+    # The charge form: the paper's bonus pays for wandering until the time limit, and seed 0 learned
+    # that on one machine (success 0.0) and not on another.
     env_id = "MiniGrid-Empty-5x5-v0"
-    env = make_vec_env(lambda: opcost_gym.make(env_id), n_envs=8, seed=0)
-    model = OpCostPPO(OpCostPolicy, env, n_steps=64, batch_size=256, learning_rate=5e-4, seed=0,
+    env = make_vec_env(lambda: opcost_gym.make(env_id, cost_form="charge"), n_envs=8, seed=seed)
+    model = OpCostPPO(OpCostPolicy, env, n_steps=64, batch_size=256, learning_rate=5e-4, seed=seed,
                       policy_kwargs=dict(hidden_size=64))
     schedule = BonusSchedule(lam=0.05, after_success=0.9, window=50)
     model.learn(40_000, callback=schedule)
