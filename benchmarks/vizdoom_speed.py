@@ -6,11 +6,13 @@ one process, and each prints its median steps/s and its ratio to today's setting
 
     python benchmarks/vizdoom_speed.py --rounds 2 --steps 4096
     python benchmarks/vizdoom_speed.py --only "grey, 16 envs, subprocesses"   # one setting beside today's
-    python benchmarks/vizdoom_speed.py --baseline-rev 180e515 --only ...      # and today's on older code
+    python benchmarks/vizdoom_speed.py --baseline-rev 98d4cc5 180e515 --only ...   # and today's on older code
 
-``--baseline-rev`` also times today's settings on the code of a git revision, checked out into a
-temporary worktree and run in a subprocess in its turn of every round, and adds a column of ratios
-to it: a code change and the settings measured in one run.
+``--baseline-rev`` also times today's settings on the code of each git revision it names, checked out
+into a temporary worktree and run in a subprocess in its turn of every round, and adds a column of
+ratios to each: a code change and the settings measured in one run. The old code's gate is held at
+observe by ``RandomGate`` at a predict probability of 0 (its gate head still trains), so any revision
+since the first reproduction runs, ``98d4cc5`` (the code when issue 13 was filed) included.
 """
 
 from __future__ import annotations
@@ -88,14 +90,28 @@ def steps_per_second(setting: dict, steps: int) -> float:
     return (model.num_timesteps - s["n_envs"] * s["n_steps"]) / seconds
 
 
-# run in the old worktree: its vizdoom_speed.steps_per_second on today's settings, with its opcost_gym
+# run in the old worktree, with its opcost_gym: today's settings through the API every revision since the
+# first reproduction has (the registered id, v0 before v1 existed; RandomGate, as hold_gate came later)
 _OLD_CODE_RUN = """
-import sys
-sys.path.insert(0, "benchmarks")
-import opcost_gym, vizdoom_speed
+import sys, time
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+import opcost_gym
+from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
 assert opcost_gym.__file__.startswith(sys.argv[2]), opcost_gym.__file__
-print(vizdoom_speed.steps_per_second({}, int(sys.argv[1])))
-"""
+th.set_num_threads({threads})
+env_id = next(name for name in ("{env_id}", "{env_id_v0}") if name in gym.registry)
+env = make_vec_env(lambda: opcost_gym.RandomGate(gym.make(env_id), 0.0), n_envs={n_envs}, seed=0)
+model = OpCostPPO(OpCostPolicy, env, n_steps={n_steps}, batch_size={batch_size}, n_epochs={n_epochs}, seed=0,
+                  device="cpu")
+model.learn({n_envs} * {n_steps})
+start = time.perf_counter()
+model.learn(int(sys.argv[1]), reset_num_timesteps=False)
+seconds = time.perf_counter() - start
+env.close()
+print((model.num_timesteps - {n_envs} * {n_steps}) / seconds)
+""".format(**TODAY, env_id=ENV_ID, env_id_v0=ENV_ID.replace("-v1", "-v0"))
 
 
 @contextlib.contextmanager
@@ -123,7 +139,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=4096, help="env steps timed per setting and round")
     parser.add_argument("--only", nargs="+", metavar="SETTING",
                         help="time only these settings (by name, as printed), beside today's")
-    parser.add_argument("--baseline-rev", metavar="REV", help="also time today's settings on the code at this revision")
+    parser.add_argument("--baseline-rev", nargs="+", default=[], metavar="REV",
+                        help="also time today's settings on the code at each of these revisions")
     args = parser.parse_args()
     names = list(SETTINGS)
     if args.only:
@@ -132,17 +149,18 @@ def main() -> None:
             parser.error(f"unknown settings {unknown}; the settings are {names}")
         names = [names[0], *(name for name in names[1:] if name in args.only)]
     timers = {name: functools.partial(steps_per_second, SETTINGS[name], args.steps) for name in names}
-    old_name = f"today's settings on the code of {args.baseline_rev}" if args.baseline_rev else None
-    with (worktree(args.baseline_rev) if old_name else contextlib.nullcontext()) as path:
-        if old_name:
-            timers[old_name] = functools.partial(old_code_steps_per_second, path, args.steps)
+    old_names = {revision: f"today's settings on the code of {revision}" for revision in args.baseline_rev}
+    with contextlib.ExitStack() as stack:
+        for revision, old_name in old_names.items():
+            timers[old_name] = functools.partial(old_code_steps_per_second, stack.enter_context(worktree(revision)),
+                                                 args.steps)
         medians = median_rates(timers, args.rounds)
     print(f"env={ENV_ID} rounds={args.rounds} steps={args.steps} gate held at observe")
     today = medians[names[0]]
-    old = medians.get(old_name)
-    print(f"{'setting':70s} {'steps/s':>8s} {'ratio':>6s}" + (f" {'vs ' + args.baseline_rev:>12s}" if old else ""))
+    olds = [medians[old_name] for old_name in old_names.values()]
+    print(f"{'setting':70s} {'steps/s':>8s} {'ratio':>6s}" + "".join(f" {'vs ' + revision:>12s}" for revision in old_names))
     for name, rate in medians.items():
-        print(f"{name:70s} {rate:8.0f} {rate / today:6.2f}" + (f" {rate / old:12.2f}" if old else ""))
+        print(f"{name:70s} {rate:8.0f} {rate / today:6.2f}" + "".join(f" {rate / old:12.2f}" for old in olds))
 
 
 def median_rates(timers: dict[str, Callable[[], float]], rounds: int) -> dict[str, float]:
