@@ -8,11 +8,14 @@ subprocesses, at 60x80 (``base_grey60x80_4epochs``; with the Nature CNN's widths
 ``--pixel-channels '[16, 32, 32]'``, ``base_grey60x80_narrow``, and at three quarters,
 ``base_grey60x80_24_48_48``, and that in bfloat16, ``--pixel-dtype bfloat16``,
 ``base_grey60x80_24_48_48_bf16``; and in float32 on a second machine, an AVX2 CPU, after the grey
-CNN moved to channels-last memory, ``base_grey60x80_24_48_48_channels_last``) and at 30x40
+CNN moved to channels-last memory, ``base_grey60x80_24_48_48_channels_last``, and there with 3 epochs,
+``base_grey60x80_24_48_48_3epochs``, and 3 epochs at a learning rate of 3.33e-4,
+``base_grey60x80_24_48_48_3epochs_lr``) and at 30x40
 (``base_fast_4epochs``), each also with 2 epochs instead of 4 (``base_grey60x80``, ``base_fast``).
-The figure shows the rolling mean over 100 episodes of the return plus one against env steps and
-frames (4 a step): the kills of an episode where it ends in
-the agent's death, as every episode here does once it lasts less than the game's 2100 tics. The
+The figure has a panel per group of bases, today's settings in grey on each, with the rolling mean
+over 100 episodes of the return plus one against env steps and frames (4 a step): the kills of an
+episode where it ends in the agent's death, as every episode here does once it lasts less than the
+game's 2100 tics. The
 table adds, for each evaluated seed, the kills an episode (its positive rewards) over the
 evaluation's episodes, from its traces. The forks
 (``results/vizdoom_seeds/forks/<objective>/seed<S>``, 100k steps; ``forks_300k``, 300k; and
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import textwrap
 from collections import defaultdict
 from pathlib import Path
 
@@ -34,6 +38,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import FuncFormatter  # noqa: E402
 
 from opcost_gym.experiment import RunFolder, read_traces  # noqa: E402
 from opcost_gym.experiment.seeds import interval_text, over_seeds  # noqa: E402
@@ -47,6 +52,9 @@ BASES = {"base": "today's settings", "base_grey60x80_4epochs": "grey 60x80, 16 e
          "base_grey60x80_24_48_48_bf16": "grey 60x80, 16 envs, subprocesses, CNN 24-48-48 in bfloat16",
          "base_grey60x80_24_48_48_channels_last":
              "grey 60x80, 16 envs, subprocesses, CNN 24-48-48 channels-last (second machine)",
+         "base_grey60x80_24_48_48_3epochs": "grey 60x80, 16 envs, subprocesses, CNN 24-48-48, 3 epochs (second machine)",
+         "base_grey60x80_24_48_48_3epochs_lr":
+             "grey 60x80, 16 envs, subprocesses, CNN 24-48-48, 3 epochs, learning rate 3.33e-4 (second machine)",
          "base_grey60x80": "grey 60x80, 2 epochs, 16 envs, subprocesses",
          "base_fast_4epochs": "grey 30x40, 16 envs, subprocesses",
          "base_fast": "grey 30x40, 2 epochs, 16 envs, subprocesses"}
@@ -111,20 +119,32 @@ def fork_table(forks: Path) -> list[str]:
 def main() -> None:
     argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     runs = {name: sorted(path.parent for path in (RESULTS / name).glob("lam0_seed*/config.json")) for name in BASES}
-    fig, axes = plt.subplots(1, 2, figsize=(12, 9))
-    styles = ("-", "--", ":", "-.", (0, (1, 4)), (0, (5, 1)), (0, (3, 1, 1, 1)), (0, (1, 1)), (0, (6, 2, 1, 2)))
-    for (name, settings), style in zip(BASES.items(), styles, strict=True):
+    reference = "base"
+    columns = 4
+    rows = -(-len(BASES) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(4 * columns, 3.5 * rows), sharex=True, sharey=True)
+    for ax, (name, settings) in zip(axes.flat, BASES.items()):
+        if name != reference:  # today's settings, in grey on every other panel
+            for run in runs[reference]:
+                ax.plot(*curve(run), color="0.8", linewidth=1)
         for run, colour in zip(runs[name], ("C0", "C1", "C2")):
-            steps, values = curve(run)
-            for ax, scale in zip(axes, (1, FRAME_SKIP)):
-                ax.plot([s * scale for s in steps], values, linestyle=style, color=colour, label=f"{run.name}, {settings}")
-    for ax, label in zip(axes, ("env steps", "frames")):
-        ax.set_xlabel(label)
-        ax.set_ylabel("kills an episode (return + 1, rolling mean of 100)")
+            ax.plot(*curve(run), color=colour, linewidth=1.2, label=run.name)
+        ax.set_title(textwrap.fill(settings, 48), fontsize=8)
         ax.grid(alpha=0.3)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=2, fontsize=7)
+        frames = ax.secondary_xaxis("top", functions=(lambda x: x * FRAME_SKIP, lambda x: x / FRAME_SKIP))
+        frames.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1e6:g}M"))
+        frames.tick_params(labelsize=6)
+        ax.tick_params(labelsize=7)
+    for ax in axes.flat[len(BASES):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("env steps (top: frames)", fontsize=8)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("kills an episode\n(return + 1, rolling 100)", fontsize=8)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower right", fontsize=8, title="seed; grey: today's settings", title_fontsize=8)
     fig.suptitle("ViZDoom defend_the_center, lam = 0, the gate held at observe", fontsize=10)
-    fig.tight_layout(rect=(0, 0.27, 1, 1))
+    fig.tight_layout()
     figure = RESULTS / "base_learning_curves.png"
     fig.savefig(figure, dpi=100)
     print(f"wrote {figure}")
