@@ -62,6 +62,7 @@ SETTINGS = {
     "grey, 16 envs, subprocesses, CNN 24-48-48 in bfloat16":
         {**GREY_SET, "pixel_channels": THREE_QUARTERS, "pixel_dtype": "bfloat16"},
     "grey, 16 envs, subprocesses, CNN 24-48-48, 3 epochs": {**GREY_SET, "pixel_channels": THREE_QUARTERS, "n_epochs": 3},
+    "grey, 16 envs, subprocesses, CNN 24-48-48, 2 epochs": {**GREY_SET, "pixel_channels": THREE_QUARTERS, "n_epochs": 2},
     "grey, 16 envs, subprocesses, CNN 24-48-48, batch 512":
         {**GREY_SET, "pixel_channels": THREE_QUARTERS, "batch_size": 512},
     "grey, 16 envs, subprocesses, CNN 24-48-48 in bfloat16, batch 512":

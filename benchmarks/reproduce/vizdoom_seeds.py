@@ -9,8 +9,9 @@ subprocesses, at 60x80 (``base_grey60x80_4epochs``; with the Nature CNN's widths
 ``base_grey60x80_24_48_48``, and that in bfloat16, ``--pixel-dtype bfloat16``,
 ``base_grey60x80_24_48_48_bf16``; and in float32 on a second machine, an AVX2 CPU, after the grey
 CNN moved to channels-last memory, ``base_grey60x80_24_48_48_channels_last``, and there with 3 epochs,
-``base_grey60x80_24_48_48_3epochs``, and 3 epochs at a learning rate of 3.33e-4,
-``base_grey60x80_24_48_48_3epochs_lr``) and at 30x40
+``base_grey60x80_24_48_48_3epochs``, 3 epochs at a learning rate of 3.33e-4,
+``base_grey60x80_24_48_48_3epochs_lr``, and 2 epochs at 5e-4, ``base_grey60x80_24_48_48_2epochs_lr``)
+and at 30x40
 (``base_fast_4epochs``), each also with 2 epochs instead of 4 (``base_grey60x80``, ``base_fast``).
 The figure has a panel per group of bases, today's settings in grey on each, with the rolling mean
 over 100 episodes of the return plus one against env steps and frames (4 a step): the kills of an
@@ -55,6 +56,8 @@ BASES = {"base": "today's settings", "base_grey60x80_4epochs": "grey 60x80, 16 e
          "base_grey60x80_24_48_48_3epochs": "grey 60x80, 16 envs, subprocesses, CNN 24-48-48, 3 epochs (second machine)",
          "base_grey60x80_24_48_48_3epochs_lr":
              "grey 60x80, 16 envs, subprocesses, CNN 24-48-48, 3 epochs, learning rate 3.33e-4 (second machine)",
+         "base_grey60x80_24_48_48_2epochs_lr":
+             "grey 60x80, 16 envs, subprocesses, CNN 24-48-48, 2 epochs, learning rate 5e-4 (second machine)",
          "base_grey60x80": "grey 60x80, 2 epochs, 16 envs, subprocesses",
          "base_fast_4epochs": "grey 30x40, 16 envs, subprocesses",
          "base_fast": "grey 30x40, 2 epochs, 16 envs, subprocesses"}
@@ -141,8 +144,7 @@ def main() -> None:
         ax.set_xlabel("env steps (top: frames)", fontsize=8)
     for ax in axes[:, 0]:
         ax.set_ylabel("kills an episode\n(return + 1, rolling 100)", fontsize=8)
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower right", fontsize=8, title="seed; grey: today's settings", title_fontsize=8)
+    axes.flat[0].legend(loc="lower right", fontsize=7, title="seed; grey elsewhere: these", title_fontsize=7)
     fig.suptitle("ViZDoom defend_the_center, lam = 0, the gate held at observe", fontsize=10)
     fig.tight_layout()
     figure = RESULTS / "base_learning_curves.png"
