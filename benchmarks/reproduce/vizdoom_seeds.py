@@ -18,7 +18,8 @@ over 100 episodes of the return plus one against env steps and frames (4 a step)
 episode where it ends in the agent's death, as every episode here does once it lasts less than the
 game's 2100 tics. The
 table adds, for each evaluated seed, the kills an episode (its positive rewards) over the
-evaluation's episodes, from its traces. The forks
+evaluation's episodes, from its traces (not committed: ``opcost eval RUN --episodes 20`` writes
+them again, and evaluation of a saved model gives the same episodes on any machine). The forks
 (``results/vizdoom_seeds/forks/<objective>/seed<S>``, 100k steps; ``forks_300k``, 300k; and
 ``forks_grey60x80_24_48_48_bf16``, 100k steps from the bfloat16 bases, on their settings) are
 tabulated by their kills as a share of those of the base each was forked from, their prediction rate and the energy they
@@ -167,7 +168,7 @@ def main() -> None:
             cells.append(f"{len(episode_kills)}, {sum(episode_kills) / len(episode_kills):.2f} "
                          f"({min(episode_kills):.0f} to {max(episode_kills):.0f})")
         else:
-            cells.append("not evaluated")
+            cells.append("no traces" if folder.eval_file.is_file() else "not evaluated")
         cells.append(f"{folder.read_summary()['train_seconds'] / 60:.0f}" if folder.summary_file.is_file() else "")
         print("| " + " | ".join(cells) + " |")
     print()
