@@ -84,13 +84,14 @@ def main() -> None:
                           device="cpu", hold_gate=not args.free_gate)
     model.learn(args.n_envs * args.n_steps)
     subject = "stock RecurrentPPO" if args.baseline else "gate free" if args.free_gate else "gate held at observe"
+    header = (f"env={args.env} n_envs={args.n_envs} n_steps={args.n_steps} batch={args.batch_size} epochs=4 "
+              f"steps={args.steps} torch_threads=1 {subject}")
     if args.timers:
         seconds = timed_parts(model, "forward" if args.baseline else "forward_streams")
         start = time.perf_counter()
         model.learn(args.steps, reset_num_timesteps=False)
         wall = time.perf_counter() - start
-        print(f"env={args.env} n_envs={args.n_envs} n_steps={args.n_steps} batch={args.batch_size} epochs=4 "
-              f"steps={args.steps} torch_threads=1 {subject}, wall clocks")
+        print(f"{header}, wall clocks")
         for label, part in seconds.items():
             print(f"{label:50s} {part:7.2f} s   {part / wall:4.0%}")
         print(f"{'all':50s} {wall:7.2f} s   ({args.steps / wall:.0f} steps/s)")
@@ -102,8 +103,7 @@ def main() -> None:
     profile.disable()
     wall = time.perf_counter() - start
     stats = pstats.Stats(profile).stats
-    print(f"env={args.env} n_envs={args.n_envs} n_steps={args.n_steps} batch={args.batch_size} epochs=4 "
-          f"steps={args.steps} torch_threads=1 {subject}")
+    print(header)
     for label, (suffix, name) in PARTS.items():
         seconds = sum(cumulative for (file, _, function), (_, _, _, cumulative, _) in stats.items()
                       if file.endswith(suffix) and function == name)
