@@ -195,6 +195,40 @@ def plot(
         typer.echo(f"wrote {path}")
 
 
+@app.command("frontier")
+def frontier_command(
+    runs: list[Path] = typer.Argument(..., help="evaluated run folders, one per seed (bases, or forks of one setting)"),
+    out: Path = typer.Option(..., help="frontier folder (a stopped frontier picks up where it was)"),
+    rate: Optional[list[float]] = typer.Option(None, help="a prediction rate for every gate; repeat for several "
+                                               "(default: frontier.DEFAULT_RATES)"),
+    gate: Optional[list[str]] = typer.Option(None, help="a reference gate: coin, periodic, foreseen, hindsight-kl "
+                                             "or hindsight-latent; repeat for several (default: all)"),
+    learned: list[str] = typer.Option([], help="NAME=DIR,DIR: a line of learned-gate forks, each DIR a setting's "
+                                      "evaluated seed runs; repeat for several lines"),
+    episodes: int = typer.Option(100, min=1, help="episodes per gate, rate and run"),
+    seed: int = typer.Option(10_000, help="episode i is reset with seed + i, as in opcost eval"),
+    title: str = typer.Option("", help="the figure's title"),
+    threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)"),
+):
+    """Play the reference gates (coin, periodic, foreseen error, hindsight) at each rate on the runs'
+    models, on the same episodes, and tabulate and draw success against prediction rate."""
+    from opcost_gym.experiment import use_threads
+    from opcost_gym.experiment.frontier import DEFAULT_RATES, gate_frontier
+    from opcost_gym.sb3.gates import GATE_NAMES
+
+    use_threads(threads)
+    lines = {}
+    for text in learned:
+        name, _, folders = text.partition("=")
+        if not name or not folders:
+            _fail(f"--learned must be NAME=DIR[,DIR...], actual value: {text!r}")
+        lines[name] = [Path(folder) for folder in folders.split(",")]
+    _guard(lambda: gate_frontier(runs, out, rates=rate or DEFAULT_RATES, gates=gate or GATE_NAMES, episodes=episodes, seed=seed, learned=lines,
+                                 title=title), bad_input=(ValueError,))
+    typer.echo((out / "frontier.md").read_text())
+    typer.echo(f"wrote {out / 'frontier.md'}, {out / 'frontier.json'} and {out / 'frontier.png'}")
+
+
 @app.command()
 @with_config_options("lam")
 def sweep(
@@ -234,8 +268,8 @@ def demo(
     from opcost_gym.experiment.sweep import aggregate
 
     base = TrainConfig(DEMO_ENV, steps=base_steps, n_envs=16, bonus_after=0.9)
-    forks = {name: dataclasses.replace(base, steps=fork_steps, bonus_after=solved_at, fork_from=str(out / "base"),
-                                       cost_form="charge", lam_kp=0.5, **constraint)
+    forks = {name: TrainConfig(DEMO_ENV, steps=fork_steps, n_envs=16, bonus_after=solved_at,
+                               fork_from=str(out / "base"), **constraint)
              for name, constraint in DEMO_FORKS.items()}
     runs = [out / "base", *(out / name for name in forks)]
     demo_files = {run.name for run in runs} | {"figures", "demo.md", "demo.json"}

@@ -203,8 +203,9 @@ def test_prediction_loss_compares_the_predictor_with_the_encoding():
 
 @pytest.mark.parametrize("algo", [RecurrentPPO, OpCostPPO])
 def test_encoder_calls_equal_observed_rows_in_a_rollout(algo):
+    free_gate = {"hold_gate": False} if algo is OpCostPPO else {}
     model = algo(OpCostPolicy, make_vec_env("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", n_envs=4, seed=0),
-                 policy_kwargs=dict(hidden_size=16), **SMALL)
+                 policy_kwargs=dict(hidden_size=16), **free_gate, **SMALL)
     model.learn(64, callback=OpCostMetrics())
     observed_rows = int(model.rollout_buffer.observations["observed"].sum())
     assert 0 < observed_rows < 64
@@ -251,14 +252,15 @@ def test_two_stream_buffer_returns_and_advantages():
 
 
 def test_with_lam_zero_the_gate_stream_equals_the_actor_stream():
-    model = OpCostPPO(OpCostPolicy, tick_vec_env(lam=0.0), policy_kwargs=dict(hidden_size=8), **SMALL)
+    model = OpCostPPO(OpCostPolicy, tick_vec_env(lam=0.0), policy_kwargs=dict(hidden_size=8), hold_gate=False, **SMALL)
     model.policy.ext_value_net.load_state_dict(model.policy.value_net.state_dict())
     model.n_epochs = 0  # keep the rollout buffer as collected
     model.learn(32)
     buffer = model.rollout_buffer
     np.testing.assert_array_equal(buffer.rewards, buffer.ext_rewards)
     np.testing.assert_array_equal(buffer.advantages, buffer.ext_advantages)
-    model_lam = OpCostPPO(OpCostPolicy, tick_vec_env(lam=0.5), policy_kwargs=dict(hidden_size=8), **SMALL)
+    model_lam = OpCostPPO(OpCostPolicy, tick_vec_env(lam=0.5), policy_kwargs=dict(hidden_size=8), hold_gate=False,
+                          **SMALL)
     model_lam.n_epochs = 0
     model_lam.learn(32)
     assert not np.array_equal(model_lam.rollout_buffer.rewards, model_lam.rollout_buffer.ext_rewards)
@@ -384,7 +386,7 @@ def test_bonus_schedule_releases_a_held_gate_at_the_end_of_the_switching_rollout
 
 
 def test_a_schedule_at_lam_0_keeps_a_held_gate_held_and_a_constraint_releases_it():
-    env = tick_vec_env(n_envs=1)
+    env = tick_vec_env(n_envs=1, cost_form="charge")
     for schedule, released in ((_Infos(lam=0.0, after_success=None), False),
                                (ConstrainedLam(target_prediction=0.5, after_success=None), True)):
         schedule.model = SimpleNamespace(get_env=lambda: env, logger=RecordingLogger(), gate_held=True)
@@ -607,7 +609,7 @@ def test_ppo_bad_input():
         OpCostPPO(OpCostPolicy, tick_vec_env(), clip_range_vf=0.2)
     with pytest.raises(ValueError, match="prediction_coef must be a finite float >= 0"):
         OpCostPPO(OpCostPolicy, tick_vec_env(), prediction_coef=float("nan"))
-    with pytest.raises(ValueError, match="^prediction_coef needs update_rule='replace': the fused cell sees the encoding it predicts$"):
+    with pytest.raises(ValueError, match="^prediction_coef must be 0 with update_rule='fused': the fused cell sees the encoding it predicts$"):
         OpCostPPO(OpCostPolicy, tick_vec_env(), prediction_coef=0.1, policy_kwargs=dict(update_rule="fused"))
 
 
@@ -632,6 +634,10 @@ def episode_end(**info) -> dict:
     return {"infos": [info], "dones": [True]}
 
 
+def charge_vec_env() -> DummyVecEnv:
+    return tick_vec_env(n_envs=1, cost_form="charge")
+
+
 def constrained(env, **kwargs) -> ConstrainedLam:
     schedule = ConstrainedLam(after_success=None, window=2, lam_lr=0.1, **kwargs)
     schedule.model = SimpleNamespace(get_env=lambda: env, logger=RecordingLogger())
@@ -647,8 +653,8 @@ def feed_episodes(schedule, infos) -> None:
 
 
 def test_constrained_lam_moves_towards_a_target_prediction_rate():
-    env = tick_vec_env(n_envs=1)
-    schedule = constrained(env, target_prediction=0.5, lam=0.2)
+    env = charge_vec_env()
+    schedule = constrained(env, target_prediction=0.5, lam=0.2, lam_kp=0.0)
     feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.1}}])
     assert schedule.lam == 0.2  # half a window: no step yet
     feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.3}}])
@@ -661,7 +667,7 @@ def test_constrained_lam_moves_towards_a_target_prediction_rate():
 
 
 def test_constrained_lam_with_a_proportional_term_is_a_pi_controller():
-    env = tick_vec_env(n_envs=1)
+    env = charge_vec_env()
     schedule = constrained(env, target_prediction=0.5, lam=0.2, lam_kp=0.5)
     feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.2}}] * 2)  # error 0.3
     assert schedule.integral == pytest.approx(0.2 + 0.1 * 0.3)
@@ -675,8 +681,8 @@ def test_constrained_lam_with_a_proportional_term_is_a_pi_controller():
 
 
 def test_constrained_lam_grows_while_the_success_floor_holds_and_never_goes_negative():
-    env = tick_vec_env(n_envs=1)
-    schedule = constrained(env, min_success=0.8)
+    env = charge_vec_env()
+    schedule = constrained(env, min_success=0.8, lam_kp=0.0)
     feed_episodes(schedule, [{"is_success": True}] * 2)
     assert schedule.lam == pytest.approx(0.1 * 0.2)
     feed_episodes(schedule, [{"is_success": False}] * 2)
@@ -686,13 +692,13 @@ def test_constrained_lam_grows_while_the_success_floor_holds_and_never_goes_nega
 
 
 def test_constrained_lam_on_a_return_floor_is_scaled_by_the_floor():
-    schedule = constrained(tick_vec_env(n_envs=1), min_return=-20.0)
+    schedule = constrained(charge_vec_env(), min_return=-20.0, lam_kp=0.0)
     feed_episodes(schedule, [{"episode": {"r": -10.0, "l": 5}}, {"episode": {"r": -14.0, "l": 5}}])
     assert schedule.lam == pytest.approx(0.1 * (-12.0 + 20.0) / 20.0)
 
 
 def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
-    env = tick_vec_env(n_envs=1)
+    env = charge_vec_env()
     schedule = ConstrainedLam(target_prediction=0.5, after_success=1.0, window=2, lam=0.3)
     schedule.model = SimpleNamespace(get_env=lambda: env, logger=RecordingLogger())
     schedule._on_training_start()
@@ -723,11 +729,18 @@ def test_constrained_lam_bad_input(kwargs, message):
         ConstrainedLam(**kwargs)
 
 
+def test_constrained_lam_refuses_the_paper_bonus():
+    schedule = ConstrainedLam(target_prediction=0.5, after_success=None)
+    schedule.model = SimpleNamespace(get_env=lambda: tick_vec_env(n_envs=1), logger=RecordingLogger())
+    with pytest.raises(ValueError, match=r"^ConstrainedLam needs cost_form 'charge' or 'penalty': under the paper's 'bonus'"):
+        schedule._on_training_start()
+
+
 def test_constrained_lam_defaults_and_what_it_passes_on(capsys):
     default = ConstrainedLam(target_prediction=0.5)
     assert (default.lam_lr, default.after_success, default.outcomes.maxlen, default.verbose) == (0.05, 0.8, 100, 0)
-    assert default.measured.maxlen == 100 and default.lam == 0.0
-    env = tick_vec_env(n_envs=1)
+    assert default.measured.maxlen == 100 and default.lam == 0.0 and default.lam_kp == 0.5
+    env = charge_vec_env()
     schedule = ConstrainedLam(min_return=5.0, after_success=4.0, window=1, metric="return", verbose=1)
     schedule.model = SimpleNamespace(get_env=lambda: env, logger=RecordingLogger())
     schedule._on_training_start()

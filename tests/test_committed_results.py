@@ -39,8 +39,9 @@ def test_committed_model_re_evaluates_to_its_eval_json(run, tmp_path):
     committed = RunFolder(run).read_eval()
     copy = tmp_path / run.name
     copy.mkdir()
-    for name in ("config.json", "model.zip"):
-        shutil.copy(run / name, copy / name)
+    for name in ("config.json", "model.zip", "gate.pt"):
+        if (run / name).is_file():
+            shutil.copy(run / name, copy / name)
     evaluate(copy, episodes=committed["episodes"], seed=committed["seed"], deterministic=committed["deterministic"])
     again = RunFolder(copy).read_eval()
     assert {key: again[key] for key in committed} == committed  # what it holds; newer files hold more

@@ -123,7 +123,8 @@ def test_two_stream_loss_normalises_each_stream_on_its_own():
 
 def tick_model(envs, *, lam=0.5, **kwargs) -> OpCostPPO:
     env = DummyVecEnv([lambda env=env: env for env in envs])
-    settings = dict(n_steps=8, batch_size=16, n_epochs=1, seed=0, device="cpu", policy_kwargs=dict(hidden_size=8))
+    settings = dict(n_steps=8, batch_size=16, n_epochs=1, seed=0, device="cpu", policy_kwargs=dict(hidden_size=8),
+                    hold_gate=False, prediction_coef=0.0)
     return OpCostPPO(OpCostPolicy, env, **{**settings, **kwargs})
 
 
@@ -274,9 +275,12 @@ def test_train_stops_at_the_target_kl(target_kl, updates):
 def test_buffer_and_model_share_gamma_and_gae_lambda():
     model = tick_model([OpCostWrapper(TickEnv()), OpCostWrapper(TickEnv())], gamma=0.8, gae_lambda=0.6)
     assert (model.rollout_buffer.gamma, model.rollout_buffer.gae_lambda) == (0.8, 0.6)
-    assert model.gate_ent_coef == 0.05 and model.prediction_coef == 0.0
     positional = OpCostPPO(OpCostPolicy, model.env, 1e-3, n_steps=8, batch_size=16, device="cpu")
     assert positional.learning_rate == 1e-3
+    # the defaults are the command line's recipe: the gate held until a trade-off, the prediction loss on
+    assert positional.gate_ent_coef == 0.05 and positional.prediction_coef == 1.0 and positional.gate_held
+    fused = OpCostPPO(OpCostPolicy, model.env, n_steps=8, batch_size=16, policy_kwargs=dict(update_rule="fused"))
+    assert fused.prediction_coef == 0.0
 
 
 def test_a_step_of_several_ticks_is_discounted_by_gamma_to_the_ticks():

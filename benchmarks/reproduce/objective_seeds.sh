@@ -34,6 +34,10 @@ declare -A FORMS=(
   [charge_target0.5_start0.9]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --gate-start-observe 0.9"
   [charge_minsuccess0.95_start0.9]="--cost-form charge --min-success 0.95 --lam-kp 0.5 --gate-start-observe 0.9"
   [charge_minsuccess0.95]="--cost-form charge --min-success 0.95 --lam-kp 0.5"
+  [foreseen_target0.5]="--gate foreseen --target-prediction 0.5"
+  [foreseen_target0.75]="--gate foreseen --target-prediction 0.75"
+  [foreseen_target0.5_150k]="--gate foreseen --target-prediction 0.5 --steps 150000"
+  [foreseen_target0.75_150k]="--gate foreseen --target-prediction 0.75 --steps 150000"
 )
 FORM_NAMES=("$@")
 [ ${#FORM_NAMES[@]} -eq 0 ] && FORM_NAMES=("${!FORMS[@]}")

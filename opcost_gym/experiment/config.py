@@ -27,9 +27,10 @@ from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer
 from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, PIXEL_DTYPES
 from opcost_gym.wrappers import RandomGate
 
-__all__ = ["TrainConfig", "make_env", "field_help", "package_versions", "ALGOS"]
+__all__ = ["TrainConfig", "make_env", "field_help", "package_versions", "ALGOS", "GATES"]
 
 ALGOS = ("opcost-ppo", "recurrent-ppo")
+GATES = ("learned", "foreseen")
 _PACKAGES = ("opcost_gym", "gymnasium", "minigrid", "vizdoom", "stable_baselines3", "sb3_contrib", "torch", "numpy")
 
 
@@ -63,23 +64,24 @@ class TrainConfig:
     """Env steps over which ``lam`` rises once switched on."""
     target_prediction: float | None = None
     """Tune ``lam`` by dual ascent, once switched on, until the prediction rate settles here (an
-    energy budget in (0, 1): ``lam`` stays 0 where the agent predicts more already); use with a
-    ``charge`` or ``penalty`` cost form."""
+    energy budget in (0, 1): ``lam`` stays 0 where the agent predicts more already)."""
     min_success: float | None = None
     """Tune ``lam`` by dual ascent to predict as much as a success rate of at least this allows."""
     min_return: float | None = None
     """As ``min_success``, on the episode return, for envs without a success flag."""
     lam_lr: float = 0.05
     """Step size of the dual ascent on ``lam``, per rollout (the integral gain)."""
-    lam_kp: float = 0.0
+    lam_kp: float = 0.5
     """Proportional gain on the constraint's error, added to the dual ascent's ``lam``."""
     k: int = 2
     """Cost of observing relative to predicting."""
     asynchronous: bool = False
     """Whether observing takes ``k`` env ticks."""
-    cost_form: str = "bonus"
+    cost_form: str | None = None
     """``bonus`` (the paper's per-step reward for cheap pathways), ``charge`` (``-lam`` for observing,
-    neutral in episode length) or ``penalty`` (``-lam * energy / max_energy``)."""
+    neutral in episode length) or ``penalty`` (``-lam * energy / max_energy``); by default ``charge``
+    where a constraint tunes ``lam`` (the bonus runs away under one, and is refused there), else
+    ``bonus``. ``config.json`` records the form used."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Keywords for the env (``progress_reward``, ``size``, ...)."""
     n_steps: int = 64
@@ -96,10 +98,13 @@ class TrainConfig:
     """Entropy weight of the actor (and of the whole policy for ``recurrent-ppo``)."""
     gate_ent_coef: float = 0.05
     """Entropy weight of the gate; at 0.01 the gate settles on observing before the bonus comes on."""
-    prediction_coef: float = 1.0
+    prediction_coef: float | None = None
     """Weight of ``OpCostPPO``'s latent-prediction loss (the predictor learns ``phi`` of the next
-    observation, also while the gate is held); 0 trains the predictor through the return only, as
-    the paper does. ``opcost-ppo`` with the replace rule only: ignored otherwise."""
+    observation, also while the gate is held): by default 1 under the replace rule and 0 under the
+    fused one; 0 trains the predictor through the return only, as the paper does."""
+    prediction_horizon: int = 1
+    """Steps over which the latent-prediction loss rolls the predictor on its own predictions from each
+    encoding (1: one step ahead), so that it holds over runs of predicted steps."""
     gate_start_observe: float | None = None
     """Probability with which the gate observes when it starts choosing, set through its head's bias
     at the start of a run (meant for an untrained gate: a new one, or a fork of a held base);
@@ -129,6 +134,11 @@ class TrainConfig:
     fork_from: str | None = None
     """A finished, solved ``lam = 0`` run of the same env whose policy this run starts from, with the
     trade-off on from the first step (the paper's protocol without training the base again)."""
+    gate: str = "learned"
+    """``learned`` (the gate head, trained on the gate stream's return, as in the paper) or ``foreseen``:
+    a fork whose pathways a ``ForeseenErrorGate`` chooses at ``target_prediction`` (fitted on the base
+    before the fork and on the trained model after it), so the actor learns on predicted latents and
+    the rate holds by construction."""
 
     def __post_init__(self):
         if self.env_id not in gym.registry:
@@ -137,16 +147,24 @@ class TrainConfig:
             raise ValueError(f"unknown env id {self.env_id!r}; the OpCost ids are {_opcost_ids()}")
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, actual value: {self.algo!r}")
+        tunes_lam = self.gate == "learned" and any(getattr(self, name) is not None for name in CONSTRAINTS)
+        if self.cost_form is None:
+            self.cost_form = "charge" if tunes_lam else "bonus"
         if self.cost_form not in COST_FORMS:
             raise ValueError(f"cost_form must be one of {COST_FORMS}, actual value: {self.cost_form!r}")
+        if tunes_lam and self.cost_form == "bonus":
+            raise ValueError("cost_form 'bonus' runs away under a constraint (a living bonus pays a predicting gate "
+                             "for longer episodes); use 'charge' (the default there) or 'penalty'")
         for name in ("steps", "n_envs", "n_steps", "batch_size", "n_epochs", "k", "hidden_size", "checkpoint_every",
-                     "bonus_window"):
+                     "bonus_window", "prediction_horizon"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"{name} must be an integer >= 1, actual value: {getattr(self, name)!r}")
         if self.algo == "opcost-ppo":
             TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size)
         for name in ("lam", "learning_rate", "gamma", "ent_coef", "gate_ent_coef", "prediction_coef"):
             value = getattr(self, name)
+            if name == "prediction_coef" and value is None:
+                continue
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, actual value: {value!r}")
         if not (isinstance(self.pixel_channels, list) and len(self.pixel_channels) == 3
@@ -185,6 +203,14 @@ class TrainConfig:
             raise ValueError("a fork starts from a solved run: it takes no curriculum")
         if constraints and self.bonus_ramp:
             raise ValueError("bonus_ramp does not apply when lam is tuned by dual ascent; leave it at 0")
+        if self.gate not in GATES:
+            raise ValueError(f"gate must be one of {GATES}, actual value: {self.gate!r}")
+        if self.gate == "foreseen":
+            if self.algo != "opcost-ppo" or self.fork_from is None or self.target_prediction is None:
+                raise ValueError("gate 'foreseen' needs algo 'opcost-ppo', a base to fork (--from) and "
+                                 "--target-prediction, the rate it predicts at")
+            if self.asynchronous or self.random_gate is not None:
+                raise ValueError("gate 'foreseen' needs synchronous pathways and no random_gate")
         if self.bonus_ramp < 0:
             raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
 

@@ -9,6 +9,7 @@ A run folder holds:
   (see ``opcost_gym.experiment.checkpoint``);
 * ``monitor/`` (SB3 ``Monitor`` CSVs; ``monitor/stage<i>/`` for each curriculum stage),
   ``progress.csv`` (and a ``progress_from_<step>.csv`` for each resume) and ``tb/`` (TensorBoard);
+* ``gate.pt``, for a run whose pathways a ``ForeseenErrorGate`` chooses (``TrainConfig.gate``);
 * after ``evaluate``: ``eval.json``, ``traces.csv`` and, for pixel envs, ``frames.npz``.
 
 JSON files hold no paths but ones relative to the run folder.
@@ -62,6 +63,7 @@ class RunFolder:
         self.checkpoint_model_file = self.checkpoint_dir / "model.zip"
         self.state_file = self.checkpoint_dir / "state.json"
         self.resume_file = self.checkpoint_dir / "resume.pkl"
+        self.gate_file = self.path / "gate.pt"
 
     def __str__(self) -> str:
         return str(self.path)

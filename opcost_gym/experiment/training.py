@@ -27,6 +27,7 @@ from opcost_gym.experiment.config import TrainConfig, make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.callbacks import CONSTRAINTS
+from opcost_gym.sb3.gates import ForeseenErrorGate, fit_foreseen_error
 
 __all__ = ["train", "load_model", "use_threads", "ALGO_CLASSES"]
 
@@ -48,14 +49,30 @@ def use_threads(threads: int | None = None) -> int:
 
 
 def load_model(run: Path | RunFolder, device: str = "cpu"):
-    """The trained model of a run: ``model.zip``, or the latest checkpoint of an unfinished run."""
+    """The trained model of a run: ``model.zip``, or the latest checkpoint of an unfinished run; with
+    its ``gate.pt`` where a ``ForeseenErrorGate`` chooses its pathways."""
     run = run if isinstance(run, RunFolder) else RunFolder(run)
     config = run.read_config()
     path = run.trained_model_file()
     try:
-        return ALGO_CLASSES[config.algo].load(path, device=device)
+        model = ALGO_CLASSES[config.algo].load(path, device=device)
+        if config.gate == "foreseen":
+            model.set_gate(ForeseenErrorGate.load(run.gate_file), model.predicting_pathway)
     except Exception as error:  # a truncated or foreign zip
         raise RunError(f"{path} is corrupted: {error}") from error
+    return model
+
+
+def _fit_gate(run: RunFolder, config: TrainConfig, model) -> None:
+    """Fits a ``ForeseenErrorGate`` for ``model`` at the config's rate, lets it choose the model's
+    pathways and saves it in the run folder."""
+    env = make_env(config)
+    pathways = env.get_wrapper_attr("pathways")
+    head = fit_foreseen_error(model, env, config.target_prediction, seed=config.seed)
+    env.close()
+    gate = ForeseenErrorGate(head, config.target_prediction)
+    model.set_gate(gate, next(i for i, p in enumerate(pathways) if not p.observes))
+    gate.save(run.gate_file)
 
 
 def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_bar: bool = True,
@@ -109,6 +126,8 @@ def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, pro
             model = ALGO_CLASSES[config.algo](OpCostPolicy, env, **_algo_kwargs(config))
             if source is not None:
                 model.policy.load_state_dict(source.policy.state_dict())
+            if config.gate == "foreseen":
+                _fit_gate(run, config, model)
             if config.gate_start_observe is not None and config.algo == "opcost-ppo":
                 model.policy.set_gate_start(model.observing_pathway, config.gate_start_observe)
             model.set_logger(_logger(run, "progress.csv"))
@@ -133,6 +152,8 @@ def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, pro
         checkpoint.save(with_envs=False)
         resuming = False
     checkpoint.save(with_envs=False)  # so that --until can train the finished run on from here
+    if config.gate == "foreseen":  # for the actor and predictor as trained
+        _fit_gate(run, config, model)
     model.save(run.model_file)
     summary = {"num_timesteps": model.num_timesteps, "train_seconds": checkpoint.train_seconds(),
                "bonus_switched_at": schedule.switched_at}
@@ -173,6 +194,8 @@ def _schedule(config: TrainConfig) -> BonusSchedule:
     a fork's is on from the first step."""
     after = None if config.fork_from is not None else config.bonus_after
     common = dict(after_success=after, window=config.bonus_window, metric=config.bonus_metric)
+    if config.gate == "foreseen":  # its rate is set by its threshold, not by lam
+        return BonusSchedule(0.0, **common)
     constraints = {name: getattr(config, name) for name in CONSTRAINTS if getattr(config, name) is not None}
     if constraints:
         return ConstrainedLam(**constraints, lam_lr=config.lam_lr, lam_kp=config.lam_kp, lam=config.lam, **common)
@@ -208,10 +231,11 @@ def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
         seed=config.seed,
         device="cpu",
         policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule,
+                           prediction_horizon=config.prediction_horizon,
                            encoder_kwargs={"pixel_channels": tuple(config.pixel_channels),
                                            "pixel_dtype": config.pixel_dtype}),
     )
     if config.algo == "opcost-ppo":
         kwargs.update(gate_ent_coef=config.gate_ent_coef, hold_gate=config.hold_gate,
-                      prediction_coef=config.prediction_coef if config.update_rule == "replace" else 0.0)
+                      prediction_coef=config.prediction_coef)
     return kwargs

@@ -216,8 +216,9 @@ class ConstrainedLam(BonusSchedule):
     of episodes has ended since the switch) and never goes below 0. ``lam_kp`` adds a proportional
     term (a PI controller, as in PID Lagrangian methods): ``lam = max(0, integral + lam_kp * error)``,
     where ``integral`` is the dual ascent above, which damps the overshoot of a gate that responds
-    late. It suits a cost form where a larger ``lam`` makes observing dearer (``charge`` or
-    ``penalty``). Logged: ``opcost/constraint`` (the measured rate, success or return) and
+    late; by default ``lam_kp = 0.5``. It needs a cost form where a larger ``lam`` makes observing
+    dearer (``charge`` or ``penalty``): under the paper's ``bonus``, a living bonus, a gate that predicts
+    pays for longer episodes and the rate runs away, so training refuses it. Logged: ``opcost/constraint`` (the measured rate, success or return) and
     ``opcost/constraint_target``.
     """
 
@@ -228,7 +229,7 @@ class ConstrainedLam(BonusSchedule):
         min_success: float | None = None,
         min_return: float | None = None,
         lam_lr: float = 0.05,
-        lam_kp: float = 0.0,
+        lam_kp: float = 0.5,
         lam: float = 0.0,
         after_success: float | None = 0.8,
         window: int = 100,
@@ -256,6 +257,13 @@ class ConstrainedLam(BonusSchedule):
 
     def trades_off(self) -> bool:
         return True
+
+    def _on_training_start(self) -> None:
+        forms = set(self.training_env.env_method("get_wrapper_attr", "cost_form"))
+        if "bonus" in forms:
+            raise ValueError("ConstrainedLam needs cost_form 'charge' or 'penalty': under the paper's 'bonus' (a "
+                             "living bonus) a predicting gate is paid for longer episodes and the rate runs away")
+        super()._on_training_start()
 
     def _on_step(self) -> bool:
         super()._on_step()

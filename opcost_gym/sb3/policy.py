@@ -116,6 +116,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         hidden_size: Size of ``h`` (and of ``phi``'s latent).
         net_arch: Hidden layers of each head.
         update_rule: ``"replace"`` or ``"fused"``.
+        prediction_horizon: Steps over which the latent-prediction loss rolls the predictor on its own
+            predictions from each encoding (1: one step ahead).
         encoder_class: Builds ``phi`` as ``encoder_class(observation_space, keys, hidden_size,
             **encoder_kwargs)``; its ``forward`` takes a dict of the perception keys and returns
             ``(rows, hidden_size)``. Default: ``PerceptionEncoder``.
@@ -133,6 +135,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         hidden_size: int = 128,
         net_arch: list[int] | None = None,
         update_rule: str = "replace",
+        prediction_horizon: int = 1,
         encoder_class: type[nn.Module] = PerceptionEncoder,
         encoder_kwargs: dict[str, Any] | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -151,6 +154,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             raise ValueError(f"update_rule must be one of {UPDATE_RULES}, actual value: {update_rule!r}")
         if use_sde:
             raise ValueError("use_sde must be False: OpCostPolicy has discrete actions only")
+        if not isinstance(prediction_horizon, int) or prediction_horizon < 1:
+            raise ValueError(f"prediction_horizon must be an integer >= 1, actual value: {prediction_horizon!r}")
         BasePolicy.__init__(
             self,
             observation_space,
@@ -162,6 +167,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.hidden_size = hidden_size
         self.net_arch = [64] if net_arch is None else list(net_arch)
         self.update_rule = update_rule
+        self.prediction_horizon = prediction_horizon
         self.lstm_hidden_state_shape = (1, 1, hidden_size)
 
         self.timing_keys = ["prev_action", "op"] + ([TICKS_KEY] if TICKS_KEY in observation_space.spaces else [])
@@ -194,6 +200,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             hidden_size=self.hidden_size,
             net_arch=self.net_arch,
             update_rule=self.update_rule,
+            prediction_horizon=self.prediction_horizon,
             encoder_class=self.encoder_class,
             encoder_kwargs=self.encoder_kwargs,
             optimizer_class=self.optimizer_class,
@@ -263,13 +270,32 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             latent = predicted_all
         h = latent.reshape(n_seq, steps, -1)[:, -1]
 
-        target_rows = (observed * keep).reshape(rows)
-        if self.update_rule == "replace" and target_rows.sum() > 0:
-            error = ((predicted_all - z.detach()) ** 2).mean(dim=1)
-            prediction_loss = (error * target_rows).sum() / target_rows.sum()
+        if self.update_rule == "replace":
+            prediction_loss = self._prediction_loss(predicted_all, z.detach(), cell_input, observed * keep, n_seq)
         else:
             prediction_loss = th.zeros((), device=observed.device)
         return latent, h.unsqueeze(0), prediction_loss
+
+    def _prediction_loss(self, predicted: th.Tensor, encoded: th.Tensor, cell_input: th.Tensor, targets: th.Tensor,
+                         n_seq: int) -> th.Tensor:
+        """The mean squared error of the predictor against the encodings, averaged over ``1`` to
+        ``prediction_horizon`` steps ahead. The ``j``-step prediction of row ``t`` is the predictor run
+        on the ``j - 1``-step prediction of row ``t - 1``; it counts where rows ``t - j + 1`` to ``t``
+        are observed and start no episode (``targets``, sequence-major rows)."""
+        steps = len(predicted) // n_seq
+        predicted, encoded = predicted.reshape(n_seq, steps, -1), encoded.reshape(n_seq, steps, -1)
+        cell_input, valid = cell_input.reshape(n_seq, steps, -1), targets.reshape(n_seq, steps)
+        losses = []
+        for ahead in range(1, min(self.prediction_horizon, steps) + 1):
+            if ahead > 1:
+                rolled = self.predictor(cell_input[:, 1:].reshape(-1, cell_input.shape[-1]),
+                                        predicted[:, :-1].reshape(-1, predicted.shape[-1]))
+                predicted, encoded = rolled.reshape(n_seq, steps - ahead + 1, -1), encoded[:, 1:]
+                cell_input, valid = cell_input[:, 1:], valid[:, 1:] * valid[:, :-1]
+            if valid.sum() > 0:
+                error = ((predicted - encoded) ** 2).mean(dim=2)
+                losses.append((error * valid).sum() / valid.sum())
+        return th.stack(losses).mean() if losses else th.zeros((), device=predicted.device)
 
     def set_gate_start(self, pathway: int, probability: float) -> None:
         """Sets the gate head's output bias so that an untrained gate (its last layer's weights are
@@ -318,15 +344,18 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         latent, _, _ = self.unroll(obs, hidden, episode_starts)
         return self.value_net(latent).flatten(), self.ext_value_net(latent).flatten()
 
-    def forward_streams(self, obs, hidden: th.Tensor, episode_starts: th.Tensor, held_pathway: int | None = None
-                        ) -> RolloutStep:
+    def forward_streams(self, obs, hidden: th.Tensor, episode_starts: th.Tensor, held_pathway: int | None = None,
+                        gate=None) -> RolloutStep:
         """One rollout step: actions, both streams' values and log-probabilities, the new hidden state.
-        ``held_pathway`` replaces the gate's choice in every action."""
+        ``held_pathway`` replaces the gate's choice in every action, or else ``gate(h_t, env_actions)``
+        gives each row's pathway."""
         latent, new_hidden, _ = self.unroll(obs, hidden, episode_starts, count=True)
         distribution = self._distribution(latent)
         actions = distribution.get_actions()
         if held_pathway is not None:
             actions[:, 0] = held_pathway
+        elif gate is not None:
+            actions[:, 0] = gate(latent, actions[:, 1:])
         gate_log_prob, actor_log_prob = self._split_log_prob(distribution, actions)
         return RolloutStep(
             actions=actions,

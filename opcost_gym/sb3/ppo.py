@@ -256,11 +256,16 @@ class OpCostPPO(RecurrentPPO):
     gate's from the env's reward (``reward_ext + lam * reward_ops``) and ``value_net``. Each head is
     clipped on its own log-probability ratio. ``ent_coef`` weighs the actor's entropy and
     ``gate_ent_coef`` the gate's (at 0.05 by default: with less, the gate settles on observing
-    before a bonus can move it). With ``hold_gate`` the gate starts held: every action observes
-    (the first observing pathway), in training and in ``predict``, and the gate is not trained,
-    until ``gate_held`` is set False, as ``BonusSchedule`` does once a trade-off is on.
-    ``prediction_coef`` weighs the optional latent-prediction loss (replace rule only; off by
-    default, as the paper trains the predictor through return only).
+    before a bonus can move it). With ``hold_gate`` (the default) the gate starts held: every action
+    observes (the first observing pathway), in training and in ``predict``, and the gate is not
+    trained, until ``gate_held`` is set False, as ``BonusSchedule`` does once a trade-off is on; an
+    even coin-flip gate from the start broke base learning on two seeds in five. ``prediction_coef``
+    weighs the latent-prediction loss (by default 1 under the replace rule and 0 under the fused
+    one, whose cell sees the encoding it would predict; 0 trains the predictor through return only,
+    as the paper does). These defaults are the
+    command line's recipe. ``gate``, where set (e.g. a
+    ``gates.ForeseenErrorGate``), chooses every pathway in place of the gate head, in training and in
+    ``predict``, and the gate head is not trained; it is not saved with the model.
     Other arguments are ``RecurrentPPO``'s; pass ``OpCostMetrics()`` to ``learn`` to log the
     ``opcost/`` metrics, as for any SB3 algorithm.
 
@@ -271,24 +276,29 @@ class OpCostPPO(RecurrentPPO):
         >>> model = model.learn(32, callback=OpCostMetrics())
     """
 
-    def __init__(self, policy, env, *args, gate_ent_coef: float = 0.05, prediction_coef: float = 0.0,
-                 hold_gate: bool = False, **kwargs):
+    def __init__(self, policy, env, *args, gate_ent_coef: float = 0.05,
+                 prediction_coef: float | None = None, hold_gate: bool = True, **kwargs):
         for name, value in (("gate_ent_coef", gate_ent_coef), ("prediction_coef", prediction_coef)):
-            if not np.isfinite(value) or value < 0:
+            if value is not None and (not np.isfinite(value) or value < 0):
                 raise ValueError(f"{name} must be a finite float >= 0, actual value: {value!r}")
         if kwargs.get("clip_range_vf") is not None:
             raise ValueError("clip_range_vf must be None: OpCostPPO does not clip its value heads")
         self.gate_ent_coef = float(gate_ent_coef)
-        self.prediction_coef = float(prediction_coef)
+        self.prediction_coef = prediction_coef
         self.gate_held = bool(hold_gate)
+        self.gate = None
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
         super()._setup_model()
         if not isinstance(self.policy, OpCostPolicy):
             raise TypeError(f"policy must be OpCostPolicy (or a subclass), actual value: {type(self.policy).__name__}")
+        if self.prediction_coef is None:
+            self.prediction_coef = 1.0 if self.policy.update_rule == "replace" else 0.0
+        self.prediction_coef = float(self.prediction_coef)
         if self.prediction_coef and self.policy.update_rule != "replace":
-            raise ValueError("prediction_coef needs update_rule='replace': the fused cell sees the encoding it predicts")
+            raise ValueError("prediction_coef must be 0 with update_rule='fused': the fused cell sees the encoding it "
+                             "predicts")
         TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size)
         if self.env is not None:  # a loaded model keeps its saved one
             self.observing_pathway = self._observing_pathway()
@@ -306,10 +316,28 @@ class OpCostPPO(RecurrentPPO):
     def _observing_pathway(self) -> int:
         return first_observing(self.env.env_method("get_wrapper_attr", "pathways", indices=[0])[0])
 
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "gate"]
+
+    def set_gate(self, gate, predicting_pathway: int) -> None:
+        """Lets ``gate`` choose between the observing pathway and ``predicting_pathway`` (``None``: the
+        gate head again)."""
+        self.gate, self.predicting_pathway = gate, predicting_pathway
+        if gate is not None:
+            self.gate_held = False
+
+    def _gate_pathways(self, hidden: th.Tensor, env_actions: th.Tensor) -> th.Tensor:
+        predicts = self.gate.choose_next(self.policy, hidden, env_actions.cpu().numpy())
+        return th.as_tensor(np.where(predicts, self.predicting_pathway, self.observing_pathway))
+
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):
         actions, state = super().predict(observation, state, episode_start, deterministic)
         if self.gate_held:
             actions[..., 0] = self.observing_pathway
+        elif self.gate is not None:  # state[0]: h_t, (1, n_envs, H)
+            rows = np.atleast_2d(actions)
+            rows[:, 0] = self._gate_pathways(th.as_tensor(state[0][0]), th.as_tensor(rows[:, 1:])).numpy()
+            actions = rows.reshape(actions.shape)
         return actions, state
 
     def collect_rollouts(self, env, callback, rollout_buffer: TwoStreamRolloutBuffer, n_rollout_steps: int) -> bool:
@@ -322,7 +350,8 @@ class OpCostPPO(RecurrentPPO):
             with th.inference_mode():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)
                 episode_starts = th.tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
-                step = self.policy.forward_streams(obs_tensor, hidden, episode_starts, held_pathway=held_pathway)
+                step = self.policy.forward_streams(obs_tensor, hidden, episode_starts, held_pathway=held_pathway,
+                                                   gate=None if self.gate is None else self._gate_pathways)
             hidden = step.hidden
             actions = step.actions.cpu().numpy()
             new_obs, rewards, dones, infos = env.step(actions)
@@ -385,7 +414,7 @@ class OpCostPPO(RecurrentPPO):
                 terms = two_stream_loss(
                     out, data, clip_range=clip_range, normalize_advantage=self.normalize_advantage,
                     vf_coef=self.vf_coef, ent_coef=self.ent_coef, gate_ent_coef=self.gate_ent_coef,
-                    prediction_coef=self.prediction_coef, train_gate=not self.gate_held,
+                    prediction_coef=self.prediction_coef, train_gate=not self.gate_held and self.gate is None,
                 )
                 for key, value in terms.items():
                     logs[key].append(value.item())

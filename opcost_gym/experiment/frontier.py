@@ -1,0 +1,150 @@
+"""The reference gates' frontier: what each gate keeps of a trained actor and predictor at each rate.
+
+* ``gate_frontier``: plays every reference gate (``opcost_gym.sb3.gates``) at every rate on each
+  given run's model, on the same episodes, into an ``eval.json`` per cell; then tabulates them over
+  the runs (``frontier.md``, ``frontier.json``) and draws success against prediction rate
+  (``frontier.png``), with the runs' own evaluations and any learned-gate forks beside them.
+* ``energy_per_success``: an evaluation's energy per successful episode.
+
+Cells are laid out as ``OUT/<gate>/rate<r>/<run name>/eval.json``; a cell already evaluated is not
+played again, so a stopped frontier picks up where it was.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from opcost_gym.experiment.config import make_env
+from opcost_gym.experiment.evaluation import summarize
+from opcost_gym.experiment.plots import frontier
+from opcost_gym.experiment.run_folder import RunError, RunFolder, write_atomic
+from opcost_gym.experiment.seeds import over_seeds
+from opcost_gym.experiment.training import load_model
+from opcost_gym.sb3.gates import (GATE_NAMES, CoinGate, ForeseenErrorGate, HindsightGate, PeriodicGate,
+                                  fit_foreseen_error, play)
+
+__all__ = ["gate_frontier", "energy_per_success", "DEFAULT_RATES"]
+
+DEFAULT_RATES = (0.25, 0.5, 0.75, 0.9)
+
+
+def energy_per_success(report: dict[str, Any]) -> float | None:
+    """The energy of all of an evaluation's episodes over its successful ones (``None`` with none): a
+    saving that fails more episodes is no saving."""
+    episodes = report["per_episode"]
+    successes = sum(e["success"] or 0.0 for e in episodes)
+    return sum(e["energy"] for e in episodes) / successes if successes else None
+
+
+def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int):
+    if name == "coin":
+        return CoinGate(rate)
+    if name == "periodic":
+        return PeriodicGate(rate)
+    if name.startswith("hindsight-"):
+        return HindsightGate(rate, name.removeprefix("hindsight-"))
+    if cell.gate_file.is_file():
+        return ForeseenErrorGate.load(cell.gate_file)
+    env = make_env(run.read_config())
+    gate = ForeseenErrorGate(fit_foreseen_error(model, env, rate, seed=seed), rate)
+    env.close()
+    cell.path.mkdir(parents=True, exist_ok=True)
+    gate.save(cell.gate_file)
+    return gate
+
+
+def _report(episodes: list[dict[str, Any]], env_id: str, gate: str, rate: float, seed: int) -> dict[str, Any]:
+    rows = [{**e, "ticks": e["steps"], "op_counts": {"observe": e["steps"] - e["predicted"], "predict": e["predicted"]}}
+            for e in episodes]
+    report = {"env_id": env_id, "gate": gate, "rate": rate, "seed": seed, **summarize(rows), "per_episode": rows}
+    report["energy_per_success"] = energy_per_success(report)
+    return report
+
+
+def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_NAMES, episodes: int = 100,
+                  seed: int = 10_000, learned: dict[str, list[Path]] | None = None, title: str = "") -> dict[str, Any]:
+    """Plays each gate of ``gates`` at each of ``rates`` on each run's model (the runs are seeds of one
+    setting: bases, or forks), ``episodes`` episodes reset with ``seed + i``, and writes ``out/frontier.md``,
+    ``frontier.json`` and ``frontier.png``. ``learned`` maps a name to the seed runs of each of its
+    settings' folders (each a folder of evaluated seed runs, e.g. a budget's forks), drawn and
+    tabulated from their ``eval.json``. Returns the table's rows."""
+    if not runs:
+        raise ValueError("runs must name at least one evaluated run folder")
+    unknown = [name for name in gates if name not in GATE_NAMES]
+    if unknown:
+        raise ValueError(f"gates must be among {GATE_NAMES}, actual value: {unknown}")
+    if not rates or any(not 0 < rate < 1 for rate in rates):
+        raise ValueError(f"rates must be prediction rates in (0, 1), actual value: {list(rates)}")
+    if episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, actual value: {episodes!r}")
+    folders = [RunFolder(run) for run in runs]
+    for folder in folders:
+        folder.read_eval()  # the run's own point; RunError if it was never evaluated
+    out = Path(out)
+    cells = [(gate, rate, folder) for gate in gates for rate in rates for folder in folders]
+    models: dict[Path, Any] = {}
+    for gate, rate, folder in tqdm(cells, desc="frontier", unit="cell"):
+        cell = RunFolder(out / gate / f"rate{rate:g}" / folder.path.name)
+        if cell.eval_file.is_file():
+            continue
+        model = models.setdefault(folder.path, load_model(folder))
+        config = folder.read_config()
+        env = make_env(config)
+        played = play(model, env, _gate(gate, rate, model, folder, cell, config.seed), episodes, seed=seed)
+        env.close()
+        cell.path.mkdir(parents=True, exist_ok=True)
+        cell.write_eval(_report(played, config.env_id, gate, rate, seed))
+
+    methods = {"always observe": [[folder.path for folder in folders]]}
+    methods.update({gate: [[out / gate / f"rate{rate:g}" / f.path.name for f in folders] for rate in rates]
+                    for gate in gates})
+    for name, settings in (learned or {}).items():
+        methods[name] = [sorted(p for p in Path(setting).iterdir() if RunFolder(p).eval_file.is_file())
+                         for setting in settings]
+        if not all(methods[name]):
+            raise RunError(f"{name}: every setting folder must hold evaluated seed runs")
+    rows = _rows(methods)
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / "frontier.md", _table(rows).encode())
+    write_atomic(out / "frontier.json", json.dumps({"rows": rows}, indent=2).encode())
+    frontier(methods, out / "frontier.png", title=title)
+    return {"rows": rows}
+
+
+def _rows(methods: dict[str, list[list[Path]]]) -> list[dict[str, Any]]:
+    rows = []
+    for name, settings in methods.items():
+        for seed_runs in settings:
+            reports = [RunFolder(run).read_eval() for run in seed_runs]
+            energies = [energy_per_success(report) for report in reports]
+            rows.append({
+                "gate": name,
+                "setting": str(Path(seed_runs[0]).parent.name),
+                "runs": [str(run) for run in seed_runs],
+                "prediction_rate": over_seeds([r["prediction_rate"]["mean"] for r in reports]),
+                "success": over_seeds([r["success"]["mean"] for r in reports]),
+                "per_seed_success": [r["success"]["mean"] for r in reports],
+                "energy_per_success": None if None in energies else float(np.mean(energies)),
+            })
+    return rows
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    lines = ["Each cell: the mean over seeds [95% bootstrap interval] · worst to best seed. Energy per",
+             "successful episode: each seed's energy over its successful episodes, averaged over seeds.", "",
+             "| gate | setting | seeds | prediction rate | success | energy per success | success per seed |",
+             "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        rate, success = row["prediction_rate"], row["success"]
+        interval = "" if success["low"] is None else f" [{success['low']:.2f}, {success['high']:.2f}]"
+        energy = "n/a" if row["energy_per_success"] is None else f"{row['energy_per_success']:.1f}"
+        per_seed = ", ".join(f"{value:.2f}" for value in row["per_seed_success"])
+        lines.append(f"| {row['gate']} | {row['setting']} | {success['seeds']} | {rate['mean']:.2f} | "
+                     f"{success['mean']:.2f}{interval} · {success['min']:.2f} to {success['max']:.2f} | {energy} | "
+                     f"{per_seed} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,313 @@
+"""Reference gates for a trained ``OpCostPolicy``: what its actor and predictor can do at a rate.
+
+Each gate replaces the policy's own gate head and decides, step by step, whether the next hidden
+state comes from the encoder or the predictor.
+
+* ``CoinGate`` and ``PeriodicGate``: the floor, deciding without looking (deployable).
+* ``ForeseenErrorGate``: observes where a regression head on ``(h_t, a_t)`` foresees that the coming
+  prediction would change the actor's choice (deployable); ``fit_foreseen_error`` trains the head.
+* ``HindsightGate``: sees both the encoding and the prediction at every step and predicts where they
+  differ least, by the actor's KL or the latent error (evaluation only: the bound).
+* ``play``: episodes of a model under a gate, with each one's success, prediction rate and energy.
+
+A rated gate predicts a fraction ``rate`` of the steps; ``RunningThreshold`` sets its threshold at
+that quantile of the recent scores, so the rate holds by construction, with no dual ascent.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from torch import nn
+
+from opcost_gym.pathways import first_observing
+from opcost_gym.sb3.policy import OpCostPolicy
+
+__all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "RunningThreshold",
+           "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "GATE_NAMES"]
+
+HINDSIGHT_SCORES = ("kl", "latent")
+GATE_NAMES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
+
+
+def _check_rate(rate: float) -> float:
+    if not isinstance(rate, (int, float)) or not 0 <= rate <= 1:
+        raise ValueError(f"rate must be a prediction rate in [0, 1], actual value: {rate!r}")
+    return float(rate)
+
+
+class RunningThreshold:
+    """Predict where a score is at most the ``rate`` quantile of the last ``window`` scores (lower is
+    safer to predict); observe until ``warmup`` scores are in."""
+
+    def __init__(self, rate: float, window: int = 1000, warmup: int = 10):
+        self.rate = _check_rate(rate)
+        self.scores: deque[float] = deque(maxlen=window)
+        self.warmup = warmup
+
+    def predicts(self, scores: np.ndarray) -> np.ndarray:
+        """For each of ``scores`` (one per env), whether to predict."""
+        scores = np.asarray(scores, dtype=float).reshape(-1)
+        self.scores.extend(scores.tolist())
+        if self.rate == 0 or len(self.scores) < self.warmup:
+            return np.zeros(len(scores), dtype=bool)
+        return scores <= (np.inf if self.rate == 1 else np.quantile(self.scores, self.rate))
+
+
+class Gate(Protocol):
+    """``choose_next`` sees the state ``h_t`` and the env action ``a_t`` and says whether step ``t + 1``
+    predicts. A ``hindsight`` gate's env observes every step, and its ``choose_seen`` picks the latent
+    after seeing both the encoding and the prediction."""
+
+    hindsight: bool
+
+    def reset(self, rng: np.random.Generator) -> None: ...
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool: ...
+
+
+class CoinGate:
+    """Predicts each step with probability ``rate`` (observational dropout)."""
+
+    hindsight = False
+
+    def __init__(self, rate: float):
+        self.rate = _check_rate(rate)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
+        return bool(self.rng.random() < self.rate)
+
+
+class PeriodicGate:
+    """Observes on a fixed beat that predicts a fraction ``rate`` of the steps (``rate = 1 - 1/n``:
+    every ``n``-th step observes), its phase drawn at each reset."""
+
+    hindsight = False
+
+    def __init__(self, rate: float):
+        self.rate = _check_rate(rate)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.position = rng.random()
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
+        before = self.position
+        self.position += 1.0 - self.rate
+        return int(self.position) == int(before)
+
+
+class HindsightGate:
+    """Sees the encoding and the prediction of every step and predicts where they differ least, by
+    ``score``: ``"kl"``, the KL of the actor's distribution on the prediction from the one on the
+    encoding, or ``"latent"``, the squared distance of the two latents. Needs synchronous pathways
+    (the env observes every step, and the world is the same whichever latent the actor reads)."""
+
+    hindsight = True
+
+    def __init__(self, rate: float, score: str = "kl", window: int = 1000):
+        if score not in HINDSIGHT_SCORES:
+            raise ValueError(f"score must be one of {HINDSIGHT_SCORES}, actual value: {score!r}")
+        self.score = score
+        self.threshold = RunningThreshold(rate, window)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
+        return False
+
+    def choose_seen(self, policy: OpCostPolicy, encoded: th.Tensor, predicted: th.Tensor) -> bool:
+        return bool(self.threshold.predicts(realised_error(policy, encoded, predicted, self.score).numpy())[0])
+
+
+def realised_error(policy: OpCostPolicy, encoded: th.Tensor, predicted: th.Tensor, score: str = "kl") -> th.Tensor:
+    """Per row, what predicting instead of observing changes: the actor's KL or the latent error."""
+    if score == "latent":
+        return ((predicted - encoded) ** 2).sum(dim=1)
+    dims = list(policy.action_space.nvec[1:])
+    total = th.zeros(len(encoded))
+    for p_logits, q_logits in zip(th.split(policy.actor_net(encoded), dims, dim=1),
+                                  th.split(policy.actor_net(predicted), dims, dim=1)):
+        log_p, log_q = th.log_softmax(p_logits, dim=1), th.log_softmax(q_logits, dim=1)
+        total += (log_p.exp() * (log_p - log_q)).sum(dim=1)
+    return total
+
+
+class ForeseenError(nn.Module):
+    """Regresses the error of the coming step, as ``realised_error`` measures it, from the hidden state
+    ``h_t`` and the one-hot env action ``a_t``. Fitted by squared error, it estimates the expected
+    error, so the steps it picks to predict are those of least expected harm."""
+
+    def __init__(self, hidden_size: int, action_dims: list[int], width: int = 64):
+        super().__init__()
+        self.action_dims = [int(n) for n in action_dims]
+        self.net = nn.Sequential(nn.Linear(hidden_size + sum(self.action_dims), width), nn.Tanh(), nn.Linear(width, 1))
+
+    def features(self, hidden: th.Tensor, action: th.Tensor) -> th.Tensor:
+        one_hot = [nn.functional.one_hot(action[:, i].long(), n).float() for i, n in enumerate(self.action_dims)]
+        return th.cat([hidden, *one_hot], dim=1)
+
+    def forward(self, hidden: th.Tensor, action: th.Tensor) -> th.Tensor:
+        return self.net(self.features(hidden, action)).flatten()
+
+
+class ForeseenErrorGate:
+    """Observes where ``head`` foresees the coming prediction's error above the ``rate`` quantile of its
+    recent foresights. Deployable: it reads only ``h_t`` and ``a_t``. ``choose_next`` takes one row per
+    env (``OpCostPPO(gate=...)`` steps several) and returns a bool per row."""
+
+    hindsight = False
+
+    def __init__(self, head: ForeseenError, rate: float, window: int = 1000):
+        self.head = head
+        self.threshold = RunningThreshold(rate, window)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> np.ndarray:
+        with th.inference_mode():
+            foreseen = self.head(hidden, th.as_tensor(np.atleast_2d(action)))
+        return self.threshold.predicts(foreseen.numpy())
+
+    def save(self, path) -> None:
+        """The head, the rate and the threshold's recent foresights, for ``load``."""
+        th.save({"state_dict": self.head.state_dict(), "hidden_size": self.head.net[0].in_features
+                 - sum(self.head.action_dims), "action_dims": self.head.action_dims, "width": self.head.net[0].out_features,
+                 "rate": self.threshold.rate, "scores": list(self.threshold.scores)}, path)
+
+    @classmethod
+    def load(cls, path) -> "ForeseenErrorGate":
+        saved = th.load(path, weights_only=True)
+        head = ForeseenError(saved["hidden_size"], saved["action_dims"], saved["width"])
+        head.load_state_dict(saved["state_dict"])
+        gate = cls(head.eval(), saved["rate"])
+        gate.threshold.scores.extend(saved["scores"])
+        return gate
+
+
+def _pathways(env: gym.Env) -> tuple[int, int, list]:
+    pathways = list(env.get_wrapper_attr("pathways"))
+    predicting = [i for i, p in enumerate(pathways) if not p.observes]
+    if not predicting:
+        raise ValueError("a gate needs a pathway with observes=False to predict with")
+    return first_observing(pathways), predicting[0], pathways
+
+
+def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int = 10_000, record=None) -> list[dict[str, Any]]:
+    """Plays ``episodes`` episodes of ``model`` (an ``OpCostPPO`` or ``RecurrentPPO`` with an
+    ``OpCostPolicy``) on ``env``, episode ``i`` reset with ``seed + i``, with ``gate`` choosing between the
+    first observing pathway and the first predicting one. The actor samples its actions (numpy's
+    generator seeded with ``seed``). A deployable gate's choice is the env's pathway, so a predicted
+    step is masked; under a hindsight gate the env observes every step and the chosen latent is fed
+    on. ``record(hidden, action, encoded_next, predicted_next)``, where given, is called on every step
+    of a hindsight gate, for training ``ForeseenError``.
+
+    Returns one dict per episode: ``success``, ``return_ext``, ``steps``, ``predicted``,
+    ``prediction_rate`` and ``energy`` (of the pathway each step's latent came from)."""
+    policy: OpCostPolicy = model.policy
+    observe, predict, pathways = _pathways(env)
+    if gate.hindsight and any(p.random_time or p.max_ticks != 1 for p in pathways):
+        raise ValueError("a hindsight gate needs synchronous pathways of one tick each: its env observes every step")
+    rng = np.random.default_rng(seed)
+    dims = list(policy.action_space.nvec[1:])
+    results = []
+    with th.inference_mode():
+        for episode in range(episodes):
+            gate.reset(rng)
+            obs, _ = env.reset(seed=seed + episode)
+            hidden = th.zeros(1, 1, policy.hidden_size)
+            start = th.ones(1)
+            done, info, return_ext, energy, predicted, steps = False, {}, 0.0, 0.0, 0, 0
+            obs_tensor = policy.obs_to_tensor(obs)[0]
+            latent, hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)
+            while not done:
+                logits = th.split(policy.actor_net(latent), dims, dim=1)
+                action = np.array([rng.choice(n, p=_probs(l)) for n, l in zip(dims, logits)])
+                op = predict if np.all(gate.choose_next(policy, latent, action)) and not gate.hindsight else observe
+                obs, _, terminated, truncated, info = env.step(np.array([op, *action]))
+                done, start = terminated or truncated, th.zeros(1)
+                return_ext += info["reward_ext"]
+                steps += 1
+                obs_tensor = policy.obs_to_tensor(obs)[0]
+                if gate.hindsight:
+                    encoded, encoded_hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)
+                    predicted_obs = {**obs_tensor, "observed": th.zeros_like(obs_tensor["observed"]),
+                                     "op": th.full_like(obs_tensor["op"], predict)}
+                    prediction, prediction_hidden, _ = policy.unroll(predicted_obs, hidden, start)
+                    if record is not None:
+                        record(latent, action, encoded, prediction)
+                    if gate.choose_seen(policy, encoded, prediction):
+                        op, latent, hidden = predict, prediction, prediction_hidden
+                    else:
+                        latent, hidden = encoded, encoded_hidden
+                else:
+                    latent, hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)
+                predicted += int(op == predict)
+                energy += pathways[op].energy_cost
+            results.append({"success": float(info.get("is_success", 0.0)), "return_ext": return_ext, "steps": steps,
+                             "predicted": predicted, "prediction_rate": predicted / steps, "energy": energy})
+    return results
+
+
+def _probs(logits: th.Tensor) -> np.ndarray:
+    probs = th.softmax(logits[0].double(), dim=0).numpy()
+    return probs / probs.sum()
+
+
+def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, rounds: int = 2, epochs: int = 30,
+                       seed: int = 0, score: str = "kl") -> ForeseenError:
+    """Trains a ``ForeseenError`` head for ``model`` by regression on the realised error (``score``) of
+    every step, over ``rounds`` rounds of ``episodes`` episodes on ``env`` in which the env observes
+    every step: the first with the latents chosen by a ``HindsightGate`` at ``rate``, each later one by
+    the head fitted so far, so that it also learns the states its own choices lead to."""
+    policy: OpCostPolicy = model.policy
+    head = ForeseenError(policy.hidden_size, list(policy.action_space.nvec[1:]))
+    optimizer = th.optim.Adam(head.parameters(), lr=3e-3)
+    features, targets = [], []
+
+    def record(hidden, action, encoded, predicted):
+        features.append(head.features(hidden, th.as_tensor(action[None])))
+        targets.append(realised_error(policy, encoded, predicted, score))
+
+    behaviour: Any = HindsightGate(rate, score)
+    for round_ in range(rounds):
+        play(model, env, behaviour, episodes, seed=seed + round_ * episodes, record=record)
+        x, y = th.cat(features), th.cat(targets)
+        generator = th.Generator().manual_seed(seed + round_)
+        for _ in range(epochs):
+            for batch in th.randperm(len(x), generator=generator).split(256):
+                loss = ((head.net(x[batch]).flatten() - y[batch]) ** 2).mean()
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+        behaviour = _SeenForeseen(head, rate)
+    return head.eval()
+
+
+class _SeenForeseen:
+    """A ``ForeseenErrorGate`` run under a hindsight loop (the env observes, the chosen latent is
+    fed on), so that its rounds of ``fit_foreseen_error`` have the realised error of every step."""
+
+    hindsight = True
+
+    def __init__(self, head: ForeseenError, rate: float):
+        self.gate = ForeseenErrorGate(head, rate)
+        self.pending = False
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
+        self.pending = bool(self.gate.choose_next(policy, hidden, action)[0])
+        return self.pending
+
+    def choose_seen(self, policy: OpCostPolicy, encoded: th.Tensor, predicted: th.Tensor) -> bool:
+        return self.pending

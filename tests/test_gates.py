@@ -1,0 +1,230 @@
+"""Reference gates, the foreseen-error gate in training, and the frontier over them."""
+
+import json
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.vec_env import DummyVecEnv
+from typer.testing import CliRunner
+
+from opcost_gym import OpCostWrapper
+from opcost_gym.cli import app
+from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, load_model, train
+from opcost_gym.experiment.frontier import energy_per_success, gate_frontier
+from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
+from opcost_gym.sb3.gates import (CoinGate, ForeseenError, ForeseenErrorGate, HindsightGate, PeriodicGate,
+                                  RunningThreshold, fit_foreseen_error, play, realised_error)
+from tests.envs import TickEnv
+
+ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
+TINY = dict(n_envs=2, n_steps=16, batch_size=32, hidden_size=16)
+
+
+def tick_model(**wrapper_kwargs) -> OpCostPPO:
+    env = DummyVecEnv([lambda: OpCostWrapper(TickEnv(terminate_at=9), **wrapper_kwargs)])
+    return OpCostPPO(OpCostPolicy, env, n_steps=8, batch_size=8, seed=0, device="cpu", policy_kwargs=dict(hidden_size=8))
+
+
+def test_a_running_threshold_predicts_below_its_quantile_once_warm():
+    threshold = RunningThreshold(0.5, window=4, warmup=2)
+    assert list(threshold.predicts([3.0])) == [False]  # warming up
+    assert list(threshold.predicts([1.0, 5.0])) == [True, False]  # the median of 3, 1, 5 is 3
+    assert list(threshold.predicts([2.0])) == [True]  # window 1, 5, 2 and 3: median 2.5
+    assert not RunningThreshold(0.0, warmup=0).predicts([-1e9])[0]
+    assert RunningThreshold(1.0, warmup=0).predicts([1e9])[0]
+    with pytest.raises(ValueError, match=r"^rate must be a prediction rate in \[0, 1\], actual value: 1.5$"):
+        RunningThreshold(1.5)
+
+
+@pytest.mark.parametrize("rate, pattern", [(0.5, [True, False] * 4), (0.75, [True, True, True, False] * 2)])
+def test_a_periodic_gate_observes_on_a_beat(rate, pattern):
+    gate = PeriodicGate(rate)
+    gate.reset(np.random.default_rng(0))
+    gate.position = 0.0  # the phase, drawn at reset
+    assert [gate.choose_next(None, None, None) for _ in pattern] == pattern
+
+
+def test_a_periodic_gate_predicts_its_rate_from_any_phase():
+    gate = PeriodicGate(0.3)
+    for seed in range(5):
+        gate.reset(np.random.default_rng(seed))
+        assert sum(gate.choose_next(None, None, None) for _ in range(100)) in (29, 30, 31)
+
+
+def test_a_coin_gate_draws_from_the_generator_it_is_reset_with():
+    def draws(seed):
+        gate = CoinGate(0.3)
+        gate.reset(np.random.default_rng(seed))
+        return [gate.choose_next(None, None, None) for _ in range(200)]
+
+    assert draws(1) == draws(1) and draws(1) != draws(2)
+    assert 40 < sum(draws(1)) < 80
+
+
+def test_realised_error_is_zero_for_equal_latents_and_positive_otherwise():
+    policy = tick_model().policy
+    encoded = th.randn(3, 8)
+    assert th.equal(realised_error(policy, encoded, encoded, "kl"), th.zeros(3))
+    assert th.equal(realised_error(policy, encoded, encoded, "latent"), th.zeros(3))
+    other = encoded + th.tensor([[0.0], [1.0], [2.0]])
+    assert realised_error(policy, encoded, other, "latent").tolist() == pytest.approx([0.0, 8.0, 32.0])
+    kl = realised_error(policy, encoded, encoded + th.tensor([[0.0], [5.0], [50.0]]), "kl")
+    assert kl[0] == 0 and (kl[1:] > 0).all()
+
+
+@pytest.mark.parametrize("gate", [CoinGate(0.5), PeriodicGate(0.5)])
+def test_a_deployable_gates_choice_is_the_envs_pathway(gate):
+    model = tick_model()
+    env = OpCostWrapper(TickEnv(terminate_at=9))
+    episodes = play(model, env, gate, episodes=3, seed=5)
+    assert [e["steps"] for e in episodes] == [9, 9, 9]
+    for episode in episodes:  # energy from each step's pathway: 2 observing, 1 predicting
+        assert episode["energy"] == 2 * (9 - episode["predicted"]) + episode["predicted"]
+    assert play(model, env, gate, episodes=3, seed=5) == episodes  # seeded
+    calls_before = model.policy.encoder_calls
+    play(model, env, PeriodicGate(1.0), episodes=1)
+    assert model.policy.encoder_calls == calls_before + 1  # only the reset observation is encoded
+
+
+def test_a_hindsight_gate_observes_every_step_and_picks_the_latent():
+    model = tick_model()
+    env = OpCostWrapper(TickEnv(terminate_at=9))
+    recorded = []
+    episodes = play(model, env, HindsightGate(0.5, "latent"), episodes=4, seed=0,
+                    record=lambda hidden, action, encoded, predicted: recorded.append(action))
+    assert len(recorded) == 36  # every step had both latents
+    predicted = sum(e["predicted"] for e in episodes)
+    assert 10 <= predicted <= 22  # half, after the threshold's warm-up
+    with pytest.raises(ValueError, match="^a hindsight gate needs synchronous pathways of one tick each"):
+        play(model, OpCostWrapper(TickEnv(), k=2, asynchronous=True), HindsightGate(0.5), episodes=1)
+    with pytest.raises(ValueError, match="^score must be one of"):
+        HindsightGate(0.5, "loss")
+
+
+def test_a_foreseen_error_head_fits_and_its_gate_survives_a_save(tmp_path):
+    model = tick_model()
+    env = OpCostWrapper(TickEnv(terminate_at=9))
+    head = fit_foreseen_error(model, env, 0.5, episodes=4, rounds=2, epochs=2)
+    assert isinstance(head, ForeseenError) and not head.training
+    gate = ForeseenErrorGate(head, 0.5)
+    episodes = play(model, env, gate, episodes=4, seed=1)
+    gate.save(tmp_path / "gate.pt")
+    loaded = ForeseenErrorGate.load(tmp_path / "gate.pt")
+    assert list(loaded.threshold.scores) == list(gate.threshold.scores) and loaded.threshold.rate == 0.5
+    assert play(model, env, loaded, episodes=4, seed=1) == play(model, env, gate, episodes=4, seed=1)
+    assert 0 < sum(e["predicted"] for e in episodes) < sum(e["steps"] for e in episodes)
+
+
+def test_a_gate_set_on_the_model_chooses_every_pathway_and_leaves_the_gate_head_alone():
+    model = tick_model()
+    model.set_gate(PeriodicGate(0.5), predicting_pathway=1)
+    gate_head = {k: v.clone() for k, v in model.policy.gate_net.state_dict().items()}
+    model.gate.reset(np.random.default_rng(0))
+    model.gate.position = 0.0
+    model.learn(16)
+    pathways = model.rollout_buffer.actions[:, 0, 0].tolist()
+    assert set(pathways) == {0, 1} and all(a != b for a, b in zip(pathways, pathways[1:]))  # on the beat
+    assert all(th.equal(gate_head[k], v) for k, v in model.policy.gate_net.state_dict().items())
+    assert "gate" not in model.get_parameters() and not model.gate_held
+
+
+def test_the_multi_step_prediction_loss_rolls_the_predictor_on_its_own_predictions():
+    th.manual_seed(0)
+    policy = tick_model().policy
+    cell = policy.predictor
+    n_seq, steps, hidden = 2, 4, 8
+    encoded = th.randn(n_seq * steps, hidden)
+    cell_input = th.randn(n_seq * steps, cell.input_size)
+    one_step = th.randn(n_seq * steps, hidden)
+    targets = th.ones(n_seq * steps)
+    targets[5] = 0  # sequence 1, step 1: an episode start
+    policy.prediction_horizon = 2
+    loss = policy._prediction_loss(one_step, encoded, cell_input, targets, n_seq)
+    z, x, p = encoded.reshape(2, 4, -1), cell_input.reshape(2, 4, -1), one_step.reshape(2, 4, -1)
+    ones = [(p[s, t] - z[s, t]).pow(2).mean() for s in range(2) for t in range(4) if not (s == 1 and t == 1)]
+    twos = [(cell(x[s, t][None], p[s, t - 1][None])[0] - z[s, t]).pow(2).mean()
+            for s in range(2) for t in range(1, 4) if not (s == 1 and t in (1, 2))]
+    th.testing.assert_close(loss, (th.stack(ones).mean() + th.stack(twos).mean()) / 2)
+    policy.prediction_horizon = 1
+    th.testing.assert_close(policy._prediction_loss(one_step, encoded, cell_input, targets, n_seq), th.stack(ones).mean())
+    with pytest.raises(ValueError, match=r"^prediction_horizon must be an integer >= 1, actual value: 0$"):
+        OpCostPPO(OpCostPolicy, tick_model().env, n_steps=8, batch_size=8, policy_kwargs=dict(prediction_horizon=0))
+
+
+def test_the_cost_form_defaults_to_the_charge_under_a_constraint_and_refuses_the_bonus_there():
+    assert TrainConfig(ENV).cost_form == "bonus"
+    assert TrainConfig(ENV, target_prediction=0.5).cost_form == "charge"
+    assert TrainConfig(ENV, min_success=0.9).lam_kp == 0.5
+    with pytest.raises(ValueError, match="^cost_form 'bonus' runs away under a constraint"):
+        TrainConfig(ENV, target_prediction=0.5, cost_form="bonus")
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(gate="coin"), r"^gate must be one of \('learned', 'foreseen'\), actual value: 'coin'$"),
+    (dict(gate="foreseen", target_prediction=0.5), "^gate 'foreseen' needs algo 'opcost-ppo', a base to fork"),
+    (dict(gate="foreseen", fork_from="base"), "^gate 'foreseen' needs algo 'opcost-ppo', a base to fork"),
+    (dict(gate="foreseen", fork_from="base", target_prediction=0.5, asynchronous=True),
+     "^gate 'foreseen' needs synchronous pathways and no random_gate$"),
+])
+def test_a_foreseen_gate_config_needs_a_base_and_a_rate(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        TrainConfig(ENV, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    run = tmp_path_factory.mktemp("gates") / "lam0_seed0"
+    train(TrainConfig(ENV, steps=64, **TINY), run, progress_bar=False)
+    evaluate(run, episodes=2)
+    return run
+
+
+def test_a_foreseen_gate_fork_trains_the_actor_under_the_gate_and_keeps_it(base, tmp_path):
+    fork = tmp_path / "fork"
+    config = TrainConfig(ENV, steps=64, fork_from=str(base), bonus_after=0.0, gate="foreseen", target_prediction=0.5,
+                         **TINY)
+    model = train(config, fork, progress_bar=False)
+    assert isinstance(model.gate, ForeseenErrorGate) and RunFolder(fork).gate_file.is_file()
+    actions = model.rollout_buffer.actions[..., 0]
+    assert 0 < actions.mean() < 1  # both pathways, chosen by the foreseen gate
+    loaded = load_model(fork)
+    assert isinstance(loaded.gate, ForeseenErrorGate) and loaded.gate.threshold.rate == 0.5
+    report = evaluate(fork, episodes=3)
+    assert 0 < report["prediction_rate"]["mean"] < 1
+
+
+def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it_stopped(base, tmp_path):
+    out = tmp_path / "frontier"
+    result = gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl"), episodes=2)
+    assert [(row["gate"], row["setting"]) for row in result["rows"]] == [
+        ("always observe", base.parent.name), ("coin", "rate0.5"), ("hindsight-kl", "rate0.5")]
+    cell = RunFolder(out / "coin" / "rate0.5" / base.name)
+    report = cell.read_eval()
+    assert report["episodes"] == 2 and report["gate"] == "coin" and report["rate"] == 0.5
+    assert report["energy_per_success"] == energy_per_success(report)
+    assert (out / "frontier.png").is_file() and "| coin | rate0.5 | 1 |" in (out / "frontier.md").read_text()
+    assert json.loads((out / "frontier.json").read_text())["rows"] == json.loads(json.dumps(result["rows"]))
+    mtime = cell.eval_file.stat().st_mtime_ns
+    gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl"), episodes=2)
+    assert cell.eval_file.stat().st_mtime_ns == mtime
+
+
+def test_energy_per_success_is_none_without_a_success():
+    assert energy_per_success({"per_episode": [{"success": 0.0, "energy": 5.0}]}) is None
+    assert energy_per_success({"per_episode": [{"success": 1.0, "energy": 5.0}, {"success": 0.0, "energy": 7.0}]}) == 12.0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--rate", "1.5"], "rates must be prediction rates in (0, 1)"),
+    (["--gate", "oracle"], "gates must be among"),
+    (["--learned", "nameonly"], "--learned must be NAME=DIR[,DIR...]"),
+])
+def test_frontier_bad_input_exits_2_with_a_message(args, message, base, tmp_path):
+    result = CliRunner().invoke(app, ["frontier", str(base), "--out", str(tmp_path / "f"), *args])
+    assert result.exit_code == 2 and f"error: {message}" in result.output
+
+
+def test_frontier_of_an_unevaluated_run_exits_2(tmp_path):
+    result = CliRunner().invoke(app, ["frontier", str(tmp_path / "nothing"), "--out", str(tmp_path / "f")])
+    assert result.exit_code == 2 and "has no eval.json" in result.output
