@@ -264,7 +264,8 @@ def demo(
     prediction budget of 0.5, and a success floor of 0.9) side by side, evaluate them and plot."""
     import shutil
 
-    from opcost_gym.experiment import TrainConfig, plot_runs, run_jobs
+    from opcost_gym.experiment import RunFolder, TrainConfig, plot_runs, run_jobs
+    from opcost_gym.experiment.frontier import energy_per_success
     from opcost_gym.experiment.sweep import aggregate
 
     base = TrainConfig(DEMO_ENV, steps=base_steps, n_envs=16, bonus_after=0.9)
@@ -281,9 +282,11 @@ def demo(
     _guard(lambda: run_jobs({runs[0]: base}, episodes=episodes, workers=1))
     _guard(lambda: run_jobs({out / name: config for name, config in forks.items()}, episodes=episodes, workers=2))
     written, _ = plot_runs(runs, out / "figures")
-    rows = [{"run": run.name, **row} for run in runs for row in aggregate([run])]
-    lines = ["| run | success | prediction rate | energy |", "|---|---|---|---|"]
-    lines += [f"| {row['run']} | {row['success_mean']:.2f} | {row['prediction_rate_mean']:.2f} | {row['energy_mean']:.1f} |"
+    rows = [{"run": run.name, **row, "energy_per_success": energy_per_success(RunFolder(run).read_eval())}
+            for run in runs for row in aggregate([run])]
+    lines = ["| run | success | prediction rate | energy | energy per successful episode |", "|---|---|---|---|---|"]
+    lines += [f"| {row['run']} | {row['success_mean']:.2f} | {row['prediction_rate_mean']:.2f} | {row['energy_mean']:.1f} | "
+              + ("n/a" if row["energy_per_success"] is None else f"{row['energy_per_success']:.1f}") + " |"
               for row in rows]
     (out / "demo.md").write_text("\n".join(lines) + "\n")
     (out / "demo.json").write_text(json.dumps({"rows": rows, "seconds": time.perf_counter() - start}, indent=2))

@@ -473,6 +473,7 @@ def test_demo_trains_a_base_forks_two_trade_offs_evaluates_and_plots(tmp_path, m
     assert png_size(out / "figures" / "learning_curves.png") == (2000, 400)
     table = (out / "demo.md").read_text().splitlines()
     assert [line.split("|")[1].strip() for line in table[2:]] == ["base", *DEMO_FORKS]
+    assert table[0].endswith("| energy per successful episode |")
     assert "figure:" in result.output
     again = invoke(*args)  # replaces the earlier demo
     assert again.exit_code == 0, again.output

@@ -100,7 +100,7 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_N
         cell.path.mkdir(parents=True, exist_ok=True)
         cell.write_eval(_report(played, config.env_id, gate, rate, seed))
 
-    methods = {"always observe": [[folder.path for folder in folders]]}
+    methods = {"own gate": [[folder.path for folder in folders]]}
     methods.update({gate: [[out / gate / f"rate{rate:g}" / f.path.name for f in folders] for rate in rates]
                     for gate in gates})
     for name, settings in (learned or {}).items():
