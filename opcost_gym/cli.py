@@ -22,7 +22,7 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    help="Train, evaluate and plot agents that pay for what they perceive.",
+    rich_markup_mode=None,  # click's plain help: option names are never cut
 )
 
 DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
@@ -111,6 +111,29 @@ def _config(env_id: str, **options):
     return TrainConfig(env_id=env_id, **options)
 
 
+def _checked_config(env_id: str, **options):
+    """``_config``, and one env of each of its stages made and closed, so that env keywords the env does
+    not take fail here, before a run folder is made."""
+    from opcost_gym.experiment.config import check_envs
+
+    config = _config(env_id, **options)
+    check_envs(config)
+    return config
+
+
+def _given_options(**options) -> list[str]:
+    """The ``train`` options given a value other than their default, as flags."""
+    defaults = {f.name: (f.default if f.default is not dataclasses.MISSING else f.default_factory())
+                for f in _config_fields(())}
+    defaults.update(env_id=None, out=None)
+    given = []
+    for name, value in options.items():
+        default = json.dumps(defaults[name]) if name in JSON_FIELDS else defaults[name]
+        if value != default:
+            given.append("ENV_ID" if name == "env_id" else FLAGS.get(name, "--" + name.replace("_", "-")))
+    return given
+
+
 def _print_eval(report: dict, run: Path) -> None:
     parts = [f"{report['episodes']} episodes"]
     for key, label in (("success", "success"), ("return_ext", "return"), ("prediction_rate", "prediction rate"),
@@ -119,6 +142,20 @@ def _print_eval(report: dict, run: Path) -> None:
             value = report[key]
             parts.append(f"{label} {value['mean']:.3f} [{value['low']:.3f}, {value['high']:.3f}]")
     typer.echo(f"{run}: " + ", ".join(parts))
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from opcost_gym import __version__
+
+        typer.echo(f"opcost_gym {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version,
+                                       help="print the version and exit")):
+    """Train, evaluate and plot agents that pay for what they perceive."""
 
 
 @app.command()
@@ -141,6 +178,10 @@ def train(
     use_threads(threads)
 
     if resume is not None:
+        given = _given_options(env_id=env_id, out=out, **options)
+        if given:
+            _fail(f"--resume continues a run with the settings in its config.json; drop {', '.join(given)} "
+                  "(only --until and --threads apply), or train a new run")
         _guard(lambda: train_run(None, resume, resume=True, until=until))
         typer.echo(f"resumed and finished {resume}")
         return
@@ -148,7 +189,7 @@ def train(
         _fail("ENV_ID is needed unless --resume RUN is given")
     if until is not None:
         _fail("--until needs --resume RUN; a new run trains --steps")
-    config = _guard(lambda: _config(env_id, **options), bad_input=(ValueError, TypeError))
+    config = _guard(lambda: _checked_config(env_id, **options), bad_input=(ValueError, TypeError))
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = out or Path("runs") / f"{env_id}__{config.algo}__lam{config.lam:g}__seed{config.seed}__{stamp}"
     _guard(lambda: train_run(config, out))
@@ -159,7 +200,7 @@ def train(
 def eval_command(
     run: Path = typer.Argument(..., help="run folder"),
     episodes: int = typer.Option(100, min=1),
-    seed: int = typer.Option(10_000, help="episode i is reset with seed + i"),
+    seed: Optional[int] = typer.Option(None, help="episode i is reset with seed + i (default: the library's EVAL_SEED, 10000)"),
     deterministic: bool = typer.Option(False, "--deterministic", help="take each head's likeliest action instead of sampling"),
     video: int = typer.Option(0, min=0, help="write the first N episodes to RUN/episodes.mp4 (.gif without ffmpeg)"),
     video_format: VideoFormat = typer.Option(VideoFormat.mp4, help="mp4, or gif (for a README)"),
@@ -172,7 +213,9 @@ def eval_command(
 
     if video > episodes:
         _fail(f"--video must be at most --episodes ({episodes}), actual value: {video}")
-    report = _guard(lambda: evaluate(run, episodes=episodes, seed=seed, deterministic=deterministic, video=video,
+    from opcost_gym.experiment.evaluation import EVAL_SEED
+
+    report = _guard(lambda: evaluate(run, episodes=episodes, seed=EVAL_SEED if seed is None else seed, deterministic=deterministic, video=video,
                                      video_format=video_format.value))
     _print_eval(report, run)
     if video:
@@ -183,11 +226,13 @@ def eval_command(
 @app.command()
 def plot(
     runs: list[Path] = typer.Argument(..., help="run folders"),
-    out: Optional[Path] = typer.Option(None, help="figure folder (default: RUN/figures of the first run)"),
+    out: Optional[Path] = typer.Option(None, help="figure folder (default for one run: RUN/figures)"),
 ):
     """Draw the paper's figures from run folders and their traces."""
     from opcost_gym.experiment import plot_runs
 
+    if out is None and len(runs) > 1:
+        _fail("--out is needed for several runs: their figures are drawn together")
     written, notes = _guard(lambda: plot_runs(runs, out or runs[0] / "figures"))
     for note in notes:
         typer.echo(f"note: {note}")
@@ -206,7 +251,7 @@ def frontier_command(
     learned: list[str] = typer.Option([], help="NAME=DIR,DIR: a line of learned-gate forks, each DIR a setting's "
                                       "evaluated seed runs; repeat for several lines"),
     episodes: int = typer.Option(100, min=1, help="episodes per gate, rate and run"),
-    seed: int = typer.Option(10_000, help="episode i is reset with seed + i, as in opcost eval"),
+    seed: Optional[int] = typer.Option(None, help="episode i is reset with seed + i (default: as opcost eval)"),
     title: str = typer.Option("", help="the figure's title"),
     threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)"),
 ):
@@ -223,7 +268,10 @@ def frontier_command(
         if not name or not folders:
             _fail(f"--learned must be NAME=DIR[,DIR...], actual value: {text!r}")
         lines[name] = [Path(folder) for folder in folders.split(",")]
-    _guard(lambda: gate_frontier(runs, out, rates=rate or DEFAULT_RATES, gates=gate or GATE_NAMES, episodes=episodes, seed=seed, learned=lines,
+    from opcost_gym.experiment.evaluation import EVAL_SEED
+
+    _guard(lambda: gate_frontier(runs, out, rates=rate or DEFAULT_RATES, gates=gate or GATE_NAMES, episodes=episodes,
+                                 seed=EVAL_SEED if seed is None else seed, learned=lines,
                                  title=title), bad_input=(ValueError,))
     typer.echo((out / "frontier.md").read_text())
     typer.echo(f"wrote {out / 'frontier.md'}, {out / 'frontier.json'} and {out / 'frontier.png'}")
@@ -239,15 +287,19 @@ def sweep(
     backend: Backend = typer.Option(Backend.local, help="local (processes sized to the cores) or ray"),
     address: Optional[str] = typer.Option(None, help="with --backend ray: the cluster to join (host:port)"),
     out: Path = typer.Option(Path("sweeps/latest"), help="sweep folder; run again to skip finished jobs"),
+    workers: Optional[int] = typer.Option(None, min=1, help="local jobs at a time (default: one per core)"),
     **options,
 ):
     """Train and evaluate every lam and seed, then tabulate them (sweep.csv, sweep.md)."""
     from opcost_gym.experiment import sweep as run_sweep
 
-    base = _guard(lambda: _config(env_id, **options), bad_input=(ValueError, TypeError))
+    base = _guard(lambda: _checked_config(env_id, **options), bad_input=(ValueError, TypeError))
+    for value in lam:  # the sweep's own option, checked as --lam of train is
+        _guard(lambda: dataclasses.replace(base, lam=value), bad_input=(ValueError,))
     if address is not None and backend is not Backend.ray:
         _fail("--address needs --backend ray")
-    _guard(lambda: run_sweep(base, lam, seeds, out, episodes=episodes, backend=backend.value, address=address))
+    _guard(lambda: run_sweep(base, lam, seeds, out, episodes=episodes, backend=backend.value, workers=workers,
+                             address=address))
     typer.echo((out / "sweep.md").read_text())
     typer.echo(f"wrote {out / 'sweep.csv'} and {out / 'sweep.md'}")
 
@@ -297,7 +349,19 @@ def demo(
 
 
 def main() -> None:
-    app()
+    """The ``opcost`` script: every usage error, as every bad input, is one line and exit status 2."""
+    import sys
+
+    args = sys.argv[1:] or ["--help"]
+    try:
+        code = app(args, standalone_mode=False)
+    except typer.Abort:
+        typer.echo("error: aborted", err=True)
+        sys.exit(130)
+    except typer.TyperException as error:  # click's usage errors: a bad option value, an unknown option
+        typer.echo(f"error: {error.format_message()}", err=True)
+        sys.exit(2)
+    sys.exit(code or 0)
 
 
 if __name__ == "__main__":

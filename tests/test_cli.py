@@ -202,7 +202,12 @@ def test_resume_until_trains_a_killed_run_to_another_step_count(tmp_path, monkey
     assert invoke("eval", aside, "--episodes", 2).exit_code == 0  # a run folder of its own
     assert not (run / "eval.json").exists()
     result = invoke("train", "--resume", run)
-    assert result.exit_code == 2 and "--until N trains it on" in result.output
+    assert result.exit_code == 2 and "finished training at 128 steps: nothing to resume (--until N, above 128" in result.output
+    result = invoke("train", "--resume", run, "--until", 100)
+    assert result.exit_code == 2 and "finished training at 128 steps" in result.output
+    result = invoke("train", "--resume", run, "--lam", 0.5, "--out", tmp_path / "elsewhere")
+    assert result.exit_code == 2 and "drop --out, --lam (only --until and --threads apply)" in result.output
+    assert not (tmp_path / "elsewhere").exists()
     result = invoke("train", ENV, "--until", 96, "--out", tmp_path / "new")
     assert result.exit_code == 2 and "--until needs --resume RUN" in result.output
 
@@ -322,6 +327,20 @@ def test_curriculum_stages_override_the_env_kwargs():
         (("plot", "no/such/run"), "no/such/run is not a run folder"),
         (("sweep", ENV, "--lam", 0.1, "--backend", "slurm"), "'slurm' is not one of 'local', 'ray'"),
         (("eval", "no/such/run", "--episodes", 0), "greater than or equal to 1"),
+        (("train", ENV, "--env-kwargs", '{"nope": 1}', "--out", "no/run"),
+         "env_kwargs {\"nope\": 1} do not fit OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0: "),
+        (("train", ENV, "--env-kwargs", '{"size": "big"}', "--out", "no/run"), "do not fit"),
+        (("train", ENV, "--curriculum", '[{"n_rooms": 2}]', "--out", "no/run"), "env_kwargs {\"n_rooms\": 2} do not fit"),
+        (("train", ENV, "--env-kwargs", '{"lam": 0.3}', "--out", "no/run"),
+         "env_kwargs and curriculum stages may not set ['lam']: the run sets them (give --lam instead)"),
+        (("train", ENV, "--env-kwargs", '{"k": 4}', "--out", "no/run"), "may not set ['k']"),
+        (("train", ENV, "--update-rule", "bogus", "--out", "no/run"), "update_rule must be one of ('replace', 'fused')"),
+        (("train", ENV, "--gamma", 1.5, "--out", "no/run"), "gamma must be a discount in (0, 1], actual value: 1.5"),
+        (("train", ENV, "--target-prediction", 0.5, "--cost-form", "bonus", "--out", "no/run"),
+         "cost_form 'bonus' runs away under a constraint"),
+        (("train", ENV, "--from", "no/such/run", "--out", "no/run"), "a fork trades off from its first step"),
+        (("sweep", ENV, "--lam", -1, "--out", "no/sweep"), "lam must be a finite number >= 0, actual value: -1.0"),
+        (("plot", "no/such/run", "no/other/run"), "--out is needed for several runs"),
     ],
 )
 def test_bad_input_exits_2_with_a_message(args, message):
@@ -329,7 +348,39 @@ def test_bad_input_exits_2_with_a_message(args, message):
     assert result.exit_code == 2
     text = " ".join(result.output.replace("│", " ").split())  # click's usage errors come in a box
     assert message in text and "Traceback" not in result.output
-    assert not Path("no").exists()  # nothing was written for a missing run
+    assert not Path("no").exists()  # nothing was written: no run folder, no sweep folder
+
+
+@pytest.mark.parametrize("args, message", [
+    (["train", ENV, "--steps", "1e4"], "error: Invalid value for '--steps': Input should be a valid integer"),
+    (["eval", "run", "--episodes", "0"], "error: Invalid value for '--episodes': Input should be greater than or equal to 1"),
+    (["train", ENV, "--bogus", "1"], "error: No such option: --bogus"),
+])
+def test_the_script_gives_usage_errors_in_one_line(args, message):
+    result = subprocess.run([sys.executable, "-m", "opcost_gym.cli", *args], capture_output=True, text=True)
+    assert result.returncode == 2 and result.stderr.strip() == result.stderr.strip().splitlines()[0]
+    assert result.stderr.startswith(message)
+
+
+def test_the_script_prints_its_version_and_help_in_full():
+    from opcost_gym import __version__
+
+    version = subprocess.run([sys.executable, "-m", "opcost_gym.cli", "--version"], capture_output=True, text=True)
+    assert version.returncode == 0 and version.stdout == f"opcost_gym {__version__}\n"
+    help_text = subprocess.run([sys.executable, "-m", "opcost_gym.cli", "train", "--help"], capture_output=True,
+                               text=True, env={"COLUMNS": "80", "PATH": ""}).stdout
+    assert "--target-prediction" in help_text and "…" not in help_text
+
+
+def test_a_run_stopped_before_its_first_checkpoint_can_be_started_again(tmp_path, monkeypatch):
+    run = tmp_path / "unstarted"
+    with monkeypatch.context() as patch:
+        kill_at_update(patch, 1)  # dies before its first checkpoint
+        invoke("train", ENV, "--steps", 256, "--checkpoint-every", 128, *TINY, "--out", run)
+    assert (run / "config.json").is_file() and not (run / "checkpoints").exists()
+    result = invoke("train", ENV, "--steps", 32, *TINY, "--out", run)
+    assert result.exit_code == 0, result.output
+    assert json.loads((run / "config.json").read_text())["config"]["steps"] == 32
 
 
 def test_ray_backend_without_ray(tmp_path, monkeypatch):

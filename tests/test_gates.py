@@ -83,7 +83,7 @@ def test_a_deployable_gates_choice_is_the_envs_pathway(gate):
         assert episode["energy"] == 2 * (9 - episode["predicted"]) + episode["predicted"]
     assert play(model, env, gate, episodes=3, seed=5) == episodes  # seeded
     calls_before = model.policy.encoder_calls
-    play(model, env, PeriodicGate(1.0), episodes=1)
+    play(model, env, PeriodicGate(1.0), episodes=1, seed=0)
     assert model.policy.encoder_calls == calls_before + 1  # only the reset observation is encoded
 
 
@@ -97,7 +97,7 @@ def test_a_hindsight_gate_observes_every_step_and_picks_the_latent():
     predicted = sum(e["predicted"] for e in episodes)
     assert 10 <= predicted <= 22  # half, after the threshold's warm-up
     with pytest.raises(ValueError, match="^a hindsight gate needs synchronous pathways of one tick each"):
-        play(model, OpCostWrapper(TickEnv(), k=2, asynchronous=True), HindsightGate(0.5), episodes=1)
+        play(model, OpCostWrapper(TickEnv(), k=2, asynchronous=True), HindsightGate(0.5), episodes=1, seed=0)
     with pytest.raises(ValueError, match="^score must be one of"):
         HindsightGate(0.5, "loss")
 

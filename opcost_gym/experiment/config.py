@@ -11,6 +11,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
+import json
 import math
 import platform
 from dataclasses import dataclass, field
@@ -23,13 +24,15 @@ import gymnasium as gym
 import opcost_gym
 from opcost_gym.pathways import COST_FORMS
 from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS
+from opcost_gym.sb3.policy import UPDATE_RULES
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer
 from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, PIXEL_DTYPES
 from opcost_gym.wrappers import RandomGate
 
-__all__ = ["TrainConfig", "make_env", "field_help", "package_versions", "ALGOS", "GATES"]
+__all__ = ["TrainConfig", "make_env", "check_envs", "field_help", "package_versions", "ALGOS", "GATES"]
 
 ALGOS = ("opcost-ppo", "recurrent-ppo")
+RUN_SET_ENV_KEYS = ("lam", "k", "asynchronous", "cost_form")  # the wrapper's, set by the run's own fields
 GATES = ("learned", "foreseen")
 _PACKAGES = ("opcost_gym", "gymnasium", "minigrid", "vizdoom", "stable_baselines3", "sb3_contrib", "torch", "numpy")
 
@@ -161,6 +164,13 @@ class TrainConfig:
                 raise ValueError(f"{name} must be an integer >= 1, actual value: {getattr(self, name)!r}")
         if self.algo == "opcost-ppo":
             TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size)
+        if not isinstance(self.gamma, (int, float)) or not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma must be a discount in (0, 1], actual value: {self.gamma!r}")
+        overridden = sorted(set(RUN_SET_ENV_KEYS) & {key for stage in [self.env_kwargs, *self.curriculum]
+                                                    if isinstance(stage, dict) for key in stage})
+        if overridden:
+            raise ValueError(f"env_kwargs and curriculum stages may not set {overridden}: the run sets them "
+                             f"(give --{overridden[0].replace('_', '-')} instead)")
         for name in ("lam", "learning_rate", "gamma", "ent_coef", "gate_ent_coef", "prediction_coef"):
             value = getattr(self, name)
             if name == "prediction_coef" and value is None:
@@ -170,6 +180,8 @@ class TrainConfig:
         if not (isinstance(self.pixel_channels, list) and len(self.pixel_channels) == 3
                 and all(isinstance(n, int) and n >= 1 for n in self.pixel_channels)):
             raise ValueError(f"pixel_channels must be a list of 3 integers >= 1, actual value: {self.pixel_channels!r}")
+        if self.update_rule not in UPDATE_RULES:
+            raise ValueError(f"update_rule must be one of {UPDATE_RULES}, actual value: {self.update_rule!r}")
         if self.pixel_dtype not in PIXEL_DTYPES:
             raise ValueError(f"pixel_dtype must be one of {PIXEL_DTYPES}, actual value: {self.pixel_dtype!r}")
         if self.bonus_metric not in BONUS_METRICS:
@@ -201,6 +213,9 @@ class TrainConfig:
             raise ValueError(f"lam_kp must be a finite number >= 0, actual value: {self.lam_kp!r}")
         if self.fork_from is not None and self.curriculum:
             raise ValueError("a fork starts from a solved run: it takes no curriculum")
+        if self.fork_from is not None and self.lam == 0 and not constraints and self.gate == "learned":
+            raise ValueError("a fork trades off from its first step: give --lam > 0, a constraint "
+                             "(--target-prediction, --min-success, --min-return) or --gate foreseen")
         if constraints and self.bonus_ramp:
             raise ValueError("bonus_ramp does not apply when lam is tuned by dual ascent; leave it at 0")
         if self.gate not in GATES:
@@ -232,6 +247,17 @@ def _opcost_ids() -> list[str]:
 
 def _register_optional_ids() -> None:
     import minigrid  # noqa: F401  (registers the MiniGrid ids)
+
+
+def check_envs(config: TrainConfig) -> None:
+    """Makes and closes one env of each curriculum stage and of the run, so that ``env_kwargs`` and
+    ``curriculum`` the env does not take fail before the run starts: ``ValueError`` naming them."""
+    for stage in config.stages():
+        try:
+            make_env(stage).close()
+        except (TypeError, ValueError) as error:
+            cause = str(error).split(" was raised from the environment creator")[0]  # gymnasium's context
+            raise ValueError(f"env_kwargs {json.dumps(stage.env_kwargs)} do not fit {config.env_id}: {cause}") from None
 
 
 def make_env(config: TrainConfig, **overrides) -> gym.Env:

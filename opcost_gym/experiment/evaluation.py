@@ -25,17 +25,20 @@ from opcost_gym.experiment.traces import env_facts, trace_env_kwargs
 from opcost_gym.experiment.training import load_model
 from opcost_gym.experiment.video import decision_frame, scene_and_view, write_video
 
-__all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "prediction_rate_by", "FRAME_EVERY"]
+__all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "prediction_rate_by", "FRAME_EVERY", "EVAL_SEED"]
 
 FRAME_EVERY = 4
 """A pixel env's trace keeps every ``FRAME_EVERY``-th screen."""
+EVAL_SEED = 10_000
+"""Evaluation episode ``i`` is reset with ``EVAL_SEED + i``: seeds that training (``seed + i`` per env) does not use."""
 
 
-def _interval(values: list[float]) -> dict[str, float]:
+def _interval(values: list[float], low: float = 0.0, high: float = math.inf) -> dict[str, float]:
+    """The mean with a normal 95% interval, kept inside ``[low, high]``, the quantity's own range."""
     values_array = np.asarray(values, dtype=float)
     mean = float(values_array.mean())
     half = 1.96 * float(values_array.std(ddof=1)) / math.sqrt(len(values_array)) if len(values_array) > 1 else 0.0
-    return {"mean": mean, "low": mean - half, "high": mean + half}
+    return {"mean": mean, "low": max(low, mean - half), "high": min(high, mean + half)}
 
 
 def _wilson(successes: list[float]) -> dict[str, float]:
@@ -55,7 +58,12 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     for key in ("success", "return_ext", "prediction_rate", "energy", "ticks", "steps"):
         if all(episode.get(key) is not None for episode in episodes):
             values = [float(episode[key]) for episode in episodes]
-            summary[key] = _wilson(values) if key == "success" else _interval(values)
+            if key == "success":
+                summary[key] = _wilson(values)
+            elif key == "return_ext":
+                summary[key] = _interval(values, -math.inf)
+            else:
+                summary[key] = _interval(values, high=1.0 if key == "prediction_rate" else math.inf)
     steps = sum(episode["steps"] for episode in episodes)
     summary["prediction_rate_by_steps"] = sum(e["prediction_rate"] * e["steps"] for e in episodes) / steps
     summary["op_counts"] = {name: _interval([e["op_counts"][name] for e in episodes]) for name in episodes[0]["op_counts"]}
@@ -75,7 +83,7 @@ def episode_steps(model, env: gym.Env, seed: int, deterministic: bool = True) ->
         yield facts, action, info
 
 
-def evaluate(run: Path, episodes: int = 100, seed: int = 0, deterministic: bool = False, video: int = 0,
+def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministic: bool = False, video: int = 0,
              video_format: str = "mp4") -> dict[str, Any]:
     """Plays ``episodes`` episodes of the run's model (episode ``i`` reset with ``seed + i``) and writes
     ``eval.json``, ``traces.csv`` (one row per step: ``traces`` says what it holds), for pixel envs

@@ -20,7 +20,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from opcost_gym.experiment.config import make_env
-from opcost_gym.experiment.evaluation import summarize
+from opcost_gym.experiment.evaluation import EVAL_SEED, summarize
 from opcost_gym.experiment.plots import frontier
 from opcost_gym.experiment.run_folder import RunError, RunFolder, write_atomic
 from opcost_gym.experiment.seeds import over_seeds
@@ -67,7 +67,7 @@ def _report(episodes: list[dict[str, Any]], env_id: str, gate: str, rate: float,
 
 
 def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_NAMES, episodes: int = 100,
-                  seed: int = 10_000, learned: dict[str, list[Path]] | None = None, title: str = "") -> dict[str, Any]:
+                  seed: int = EVAL_SEED, learned: dict[str, list[Path]] | None = None, title: str = "") -> dict[str, Any]:
     """Plays each gate of ``gates`` at each of ``rates`` on each run's model (the runs are seeds of one
     setting: bases, or forks), ``episodes`` episodes reset with ``seed + i``, and writes ``out/frontier.md``,
     ``frontier.json`` and ``frontier.png``. ``learned`` maps a name to the seed runs of each of its

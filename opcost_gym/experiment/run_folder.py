@@ -72,10 +72,19 @@ class RunFolder:
         """Whether ``path`` is a file or a folder with something in it."""
         return self.path.is_file() or (self.path.exists() and any(self.path.iterdir()))
 
+    def is_unstarted(self) -> bool:
+        """Whether the folder holds a run stopped before its first checkpoint: nothing to resume."""
+        started = (self.state_file, self.model_file, self.checkpoint_model_file)
+        return self.config_file.is_file() and not any(path.is_file() for path in started)
+
     def create(self, config: TrainConfig) -> None:
-        """Makes the folder and writes ``config.json``; ``RunError`` if the folder is in use."""
+        """Makes the folder and writes ``config.json``; a run stopped before its first checkpoint is
+        cleared first. ``RunError`` if the folder is in use otherwise."""
         if self.is_used():
-            raise RunError(f"{self.path} is not an empty folder; choose a new one, or resume a run with --resume")
+            if not self.is_unstarted():
+                raise RunError(f"{self.path} is not an empty folder; choose a new one, or resume a run with --resume")
+            with self.training_lock():  # not while another process starts it
+                shutil.rmtree(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
         _write_json(self.config_file, {"config": config.to_json(), "versions": package_versions()})
 
@@ -137,7 +146,9 @@ class RunFolder:
     def read_state(self) -> dict[str, Any]:
         """The latest checkpoint's state; ``RunError`` if the run finished or has no checkpoint."""
         if self.model_file.is_file():
-            raise RunError(f"{self.path} has finished training: nothing to resume (--until N trains it on to N steps)")
+            steps = self.read_summary()["num_timesteps"]
+            raise RunError(f"{self.path} has finished training at {steps} steps: nothing to resume "
+                           f"(--until N, above {steps}, trains it on to N steps)")
         if not self.state_file.is_file():
             raise RunError(f"{self.path} has no checkpoint to resume from")
         try:

@@ -26,7 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from opcost_gym.experiment.config import TrainConfig
-from opcost_gym.experiment.evaluation import evaluate
+from opcost_gym.experiment.evaluation import EVAL_SEED, evaluate
 from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.experiment.seeds import interval_text, over_seeds
 from opcost_gym.experiment.training import train, use_threads
@@ -112,7 +112,7 @@ def sweep(
     seeds: int,
     out: Path,
     episodes: int = 100,
-    eval_seed: int = 10_000,
+    eval_seed: int = EVAL_SEED,
     backend: str = "local",
     workers: int | None = None,
     progress: bool = True,
@@ -141,7 +141,7 @@ def sweep(
 def run_jobs(
     jobs: dict[Path, TrainConfig],
     episodes: int = 100,
-    eval_seed: int = 10_000,
+    eval_seed: int = EVAL_SEED,
     backend: str = "local",
     workers: int | None = None,
     progress: bool = True,

@@ -201,7 +201,7 @@ def _pathways(env: gym.Env) -> tuple[int, int, list]:
     return first_observing(pathways), predicting[0], pathways
 
 
-def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int = 10_000, record=None) -> list[dict[str, Any]]:
+def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None) -> list[dict[str, Any]]:
     """Plays ``episodes`` episodes of ``model`` (an ``OpCostPPO`` or ``RecurrentPPO`` with an
     ``OpCostPolicy``) on ``env``, episode ``i`` reset with ``seed + i``, with ``gate`` choosing between the
     first observing pathway and the first predicting one. The actor samples its actions (numpy's
