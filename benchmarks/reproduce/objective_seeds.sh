@@ -38,6 +38,7 @@ declare -A FORMS=(
   [charge_target0.75_150k]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 150000"
   [charge_target0.5_300k]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 300000"
   [charge_target0.75_300k]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 300000"
+  [charge_target0.7_300k]="--cost-form charge --target-prediction 0.7 --lam-kp 0.5 --steps 300000"
   [foreseen_target0.5]="--gate foreseen --target-prediction 0.5"
   [foreseen_target0.75]="--gate foreseen --target-prediction 0.75"
   [foreseen_target0.5_150k]="--gate foreseen --target-prediction 0.5 --steps 150000"
