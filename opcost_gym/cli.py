@@ -49,11 +49,16 @@ def _fail(message: str) -> None:
 
 
 def _guard(action: Callable[[], Any], bad_input: tuple[type[Exception], ...] = ()):
-    """Runs ``action``; a ``RunError`` (or one of ``bad_input``) becomes a one-line error and exit 2."""
+    """Runs ``action``; a ``RunError`` (or one of ``bad_input``) becomes a one-line error and exit 2,
+    and training stopped by a signal a line and the signal's exit status, 128 + its number."""
     from opcost_gym.experiment import RunError
+    from opcost_gym.experiment.training import TrainingStopped
 
     try:
         return action()
+    except TrainingStopped as stopped:
+        typer.echo(str(stopped), err=True)
+        raise typer.Exit(128 + stopped.signal_number) from None
     except (RunError, *bad_input) as error:
         _fail(str(error))
 

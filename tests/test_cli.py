@@ -456,6 +456,36 @@ def test_used_and_corrupted_folders(trained_run, tmp_path):
     assert result.exit_code == 2 and "model.zip is corrupted" in result.output
 
 
+def wait_for(condition, seconds: float = 120.0) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.1)
+
+
+@pytest.mark.parametrize("signal_number", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_to_train_writes_a_checkpoint_and_the_resumed_run_equals_an_uninterrupted_one(tmp_path, signal_number):
+    run = tmp_path / "signalled"
+    common = ["--checkpoint-every", 1_000_000, *TINY, "--threads", 1]
+    args = ["train", ENV, "--steps", 100_000, *common, "--out", run]
+    process = subprocess.Popen([sys.executable, "-m", "opcost_gym.cli", *map(str, args)], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    progress = run / "progress.csv"
+    wait_for(lambda: progress.is_file() and len(progress.read_text().splitlines()) > 1)  # a rollout trained
+    process.send_signal(signal_number)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 128 + signal_number
+    steps = json.loads((run / "checkpoints" / "state.json").read_text())["num_timesteps"]
+    assert steps > 0 and steps % 32 == 0  # at a rollout's start (2 envs of 16 steps)
+    assert f"stopped by {signal.Signals(signal_number).name} at {steps} steps, its checkpoint written" in err
+    assert not (run / "model.zip").exists()
+    assert invoke("train", "--resume", run, "--until", steps + 64, "--threads", 1).exit_code == 0
+    straight = tmp_path / "straight"
+    assert invoke("train", ENV, "--steps", steps + 64, *common, "--out", straight).exit_code == 0
+    resumed, uninterrupted = (OpCostPPO.load(path / "model.zip").policy.state_dict() for path in (run, straight))
+    assert all(th.equal(resumed[key], uninterrupted[key]) for key in uninterrupted)
+
+
 def children_of(pid: int) -> list[int]:
     children = []
     for stat in Path("/proc").glob("[0-9]*/stat"):

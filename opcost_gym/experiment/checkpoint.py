@@ -37,7 +37,9 @@ __all__ = ["Checkpoint", "restore"]
 class Checkpoint(BaseCallback):
     """Saves a checkpoint into the ``run``'s ``checkpoints/`` at the first rollout start ``every`` env
     steps after the last one. ``state`` is the run's resumable state (``stage``, ``stages_passed_at`` and what an
-    earlier checkpoint held); ``envs`` and ``stop`` are set by the training loop for each stage."""
+    earlier checkpoint held); ``envs`` and ``stop`` are set by the training loop for each stage. After
+    ``request_stop`` (a signal's handler calls it) it saves at the next rollout start and ends
+    ``learn`` there."""
 
     def __init__(self, run: RunFolder, every: int, state: dict[str, Any], schedule: BonusSchedule):
         super().__init__()
@@ -48,18 +50,26 @@ class Checkpoint(BaseCallback):
         self.envs: VecEnv | None = None
         self.stop: StopWhenSolved | None = None
         self.last = 0
+        self.stop_requested = False
+        self.stopped_at: int | None = None
         self._started = time.perf_counter()
         self._previous_seconds = state.get("train_seconds", 0.0)
 
     def _on_training_start(self) -> None:
         self.last = self.num_timesteps
 
+    def request_stop(self) -> None:
+        self.stop_requested = True
+
     def _on_rollout_start(self) -> None:
-        if self.num_timesteps - self.last >= self.every:
+        if self.stop_requested:
+            self.save()
+            self.stopped_at = self.last
+        elif self.num_timesteps - self.last >= self.every:
             self.save()
 
     def _on_step(self) -> bool:
-        return True
+        return self.stopped_at is None
 
     def save(self, with_envs: bool = True) -> None:
         """Writes the checkpoint; ``with_envs=False`` leaves the envs out (they are made anew)."""

@@ -12,7 +12,11 @@ Its ``run.json`` adds ``stages_passed_at`` (the step each stage ended) and ``fin
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,9 +33,41 @@ from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostP
 from opcost_gym.sb3.callbacks import CONSTRAINTS
 from opcost_gym.sb3.gates import ForeseenErrorGate, fit_foreseen_error
 
-__all__ = ["train", "load_model", "use_threads", "ALGO_CLASSES"]
+__all__ = ["train", "load_model", "use_threads", "TrainingStopped", "ALGO_CLASSES"]
 
 ALGO_CLASSES = {"opcost-ppo": OpCostPPO, "recurrent-ppo": RecurrentPPO}
+
+
+class TrainingStopped(RunError):
+    """Training was stopped by a signal (SIGTERM or Ctrl-C) after writing a checkpoint to resume from."""
+
+    def __init__(self, run: RunFolder, steps: int, signal_number: int):
+        super().__init__(f"{run} stopped by {signal.Signals(signal_number).name} at {steps} steps, its checkpoint "
+                         f"written: opcost train --resume {run} continues it")
+        self.signal_number = signal_number
+
+
+@contextlib.contextmanager
+def _checkpoint_on_signals(checkpoint: Checkpoint) -> Iterator[list[int]]:
+    """While training, SIGTERM or a first Ctrl-C asks ``checkpoint`` for a checkpoint at the next
+    rollout start and the end of training there (a second Ctrl-C interrupts at once). Yields the list
+    that receives the signal's number. Handlers are set from the main thread only."""
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+
+    def handle(signum, frame):
+        received.append(signum)
+        checkpoint.request_stop()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    previous = {number: signal.signal(number, handle) for number in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield received
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def use_threads(threads: int | None = None) -> int:
@@ -117,6 +153,27 @@ def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, pro
     stages = config.stages()
     model = load_model(run) if resume else None
     resuming = resume
+    with _checkpoint_on_signals(checkpoint) as received:
+        model, final = _train_stages(run, config, source, stages, state, schedule, checkpoint, model, resuming,
+                                     progress_bar)
+    if checkpoint.stopped_at is not None:
+        raise TrainingStopped(run, checkpoint.stopped_at, received[0])
+    checkpoint.save(with_envs=False)  # so that --until can train the finished run on from here
+    if config.gate == "foreseen":  # for the actor and predictor as trained
+        _fit_gate(run, config, model)
+    model.save(run.model_file)
+    summary = {"num_timesteps": model.num_timesteps, "train_seconds": checkpoint.train_seconds(),
+               "bonus_switched_at": schedule.switched_at}
+    if config.curriculum:
+        summary.update(stages_passed_at=state["stages_passed_at"], final_stage_reached=final)
+    run.write_summary(summary)
+    return model
+
+
+def _train_stages(run: RunFolder, config: TrainConfig, source, stages: list[TrainConfig], state: dict[str, Any],
+                  schedule: BonusSchedule, checkpoint: Checkpoint, model, resuming: bool, progress_bar: bool):
+    """Trains each curriculum stage from the one in ``state`` on, then the run's own env; returns the
+    model and whether it reached the final stage."""
     while True:
         final = state["stage"] == len(stages) - 1
         env = _stage_envs(run, stages, state["stage"], seed=config.seed + (model.num_timesteps if model else 0),
@@ -151,16 +208,7 @@ def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, pro
         checkpoint.stop = None
         checkpoint.save(with_envs=False)
         resuming = False
-    checkpoint.save(with_envs=False)  # so that --until can train the finished run on from here
-    if config.gate == "foreseen":  # for the actor and predictor as trained
-        _fit_gate(run, config, model)
-    model.save(run.model_file)
-    summary = {"num_timesteps": model.num_timesteps, "train_seconds": checkpoint.train_seconds(),
-               "bonus_switched_at": schedule.switched_at}
-    if config.curriculum:
-        summary.update(stages_passed_at=state["stages_passed_at"], final_stage_reached=final)
-    run.write_summary(summary)
-    return model
+    return model, final
 
 
 def _fork_source(config: TrainConfig):
