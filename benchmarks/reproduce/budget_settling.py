@@ -44,6 +44,9 @@ def main() -> None:
     for setting in args.settings:
         for run in sorted(setting.glob("seed*"), key=lambda p: int(p.name.removeprefix("seed"))):
             folder = RunFolder(run)
+            if not folder.eval_file.is_file():
+                print(f"| {setting.name} | {run.name.removeprefix('seed')} | not evaluated yet |")
+                continue
             target = folder.read_config().target_prediction
             steps, rates = rollout_rates(run)
             last = rates[steps >= steps[-1] * 0.75]
