@@ -456,6 +456,29 @@ def test_used_and_corrupted_folders(trained_run, tmp_path):
     assert result.exit_code == 2 and "model.zip is corrupted" in result.output
 
 
+def test_bad_files_of_a_base_give_one_line_and_write_nothing(base_run, tmp_path):
+    fork = ("--bonus-after", 0, "--lam", 0.5, "--cost-form", "charge", *TINY, "--out", tmp_path / "fork")
+    copied = tmp_path / "copied"
+    shutil.copytree(base_run, copied)
+    result = invoke("train", ENV, "--from", copied, *fork)
+    assert result.exit_code == 2 and "eval.json is the evaluation of another run, 'lam0'" in result.output
+    (copied / "eval.json").write_text('{"run": "copi')
+    result = invoke("train", ENV, "--from", copied, *fork)
+    assert result.exit_code == 2 and "eval.json is corrupted" in result.output
+    shutil.copy(base_run / "eval.json", copied / "eval.json")
+    data = json.loads((copied / "eval.json").read_text())
+    (copied / "eval.json").write_text(json.dumps({**data, "run": "copied"}))
+    (copied / "model.zip").write_bytes((base_run / "model.zip").read_bytes()[:500])
+    result = invoke("train", ENV, "--from", copied, *fork)
+    assert result.exit_code == 2 and "model.zip is corrupted" in result.output
+    record = json.loads((copied / "config.json").read_text())
+    record["config"]["from_a_later_version"] = 1
+    (copied / "config.json").write_text(json.dumps(record))
+    result = invoke("train", ENV, "--from", copied, *fork)
+    assert result.exit_code == 2 and "config.json is corrupted" in result.output
+    assert not (tmp_path / "fork").exists()
+
+
 def wait_for(condition, seconds: float = 120.0) -> None:
     deadline = time.monotonic() + seconds
     while not condition():
@@ -586,7 +609,7 @@ def test_wilson_interval_for_the_success_rate():
         ("checkpoint_every", 0, "checkpoint_every must be an integer >= 1"),
         ("bonus_window", 0, "bonus_window must be an integer >= 1"),
         ("learning_rate", float("nan"), "learning_rate must be a finite number >= 0"),
-        ("gamma", -0.1, "gamma must be a finite number >= 0"),
+        ("gamma", -0.1, "gamma must be a discount in (0, 1], actual value: -0.1"),
         ("ent_coef", float("inf"), "ent_coef must be a finite number >= 0"),
         ("gate_ent_coef", -1, "gate_ent_coef must be a finite number >= 0"),
         ("prediction_coef", "1", "prediction_coef must be a finite number >= 0"),
@@ -720,7 +743,7 @@ def test_a_fork_starts_from_the_base_policy_with_the_trade_off_on(base_run, tmp_
 )
 def test_forks_that_are_refused(args, message, base_run, trained_run, tmp_path):
     args = [str(a).replace("{base}", str(base_run)).replace("{trained}", str(trained_run)) for a in args]
-    result = invoke("train", ENV, *TINY, *args, "--out", tmp_path / "fork")
+    result = invoke("train", ENV, *TINY, "--lam", 0.5, "--cost-form", "charge", *args, "--out", tmp_path / "fork")
     assert result.exit_code == 2 and message in " ".join(result.output.split())
     assert not (tmp_path / "fork").exists()
 
@@ -738,7 +761,7 @@ def test_a_fork_of_an_unfinished_run_is_refused(base_run, tmp_path):
     unfinished = tmp_path / "unfinished"
     unfinished.mkdir()
     (unfinished / "config.json").write_text((base_run / "config.json").read_text())
-    result = invoke("train", ENV, *TINY, "--from", unfinished, "--out", tmp_path / "fork")
+    result = invoke("train", ENV, *TINY, "--from", unfinished, "--lam", 0.5, "--out", tmp_path / "fork")
     assert result.exit_code == 2 and "it has not finished training" in result.output
 
 

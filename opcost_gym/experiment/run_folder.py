@@ -117,8 +117,9 @@ class RunFolder:
             if path.is_file():
                 os.replace(path, aside / path.name)
         moved = RunFolder(aside)
-        if moved.eval_file.is_file():  # it names the folder it evaluated
-            moved.write_eval({key: value for key, value in moved.read_eval().items() if key != "run"})
+        if moved.eval_file.is_file():  # it names the folder it evaluated: now this one
+            report = json.loads(moved.eval_file.read_text())
+            moved.write_eval({key: value for key, value in report.items() if key != "run"})
         return aside
 
     def set_steps(self, steps: int) -> None:
@@ -178,10 +179,18 @@ class RunFolder:
         return []
 
     def read_eval(self) -> dict[str, Any]:
-        """``eval.json``; ``RunError`` if the run has not been evaluated."""
+        """``eval.json``; ``RunError`` if the run has not been evaluated, or the file is unreadable or
+        names another run (one copied in from elsewhere)."""
         if not self.eval_file.is_file():
             raise RunError(f"{self.path} has no {self.eval_file.name}: run `opcost eval {self.path}` first")
-        return json.loads(self.eval_file.read_text())
+        try:
+            report = json.loads(self.eval_file.read_text())
+        except ValueError as error:
+            raise RunError(f"{self.eval_file} is corrupted: {error}") from error
+        if report.get("run", self.path.name) != self.path.name:
+            raise RunError(f"{self.eval_file} is the evaluation of another run, {report['run']!r}: run "
+                           f"`opcost eval {self.path}` again")
+        return report
 
     def write_eval(self, report: dict[str, Any]) -> None:
         """Writes ``eval.json``, naming the run by its folder's name."""
