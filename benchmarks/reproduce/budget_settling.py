@@ -25,7 +25,7 @@ COLLAPSE_ABOVE = 0.2
 
 def rollout_rates(run: Path) -> tuple[np.ndarray, np.ndarray]:
     steps, rates = [], []
-    for path in sorted(run.glob("progress*.csv")):
+    for path in RunFolder(run).progress_files():
         with open(path, newline="") as f:
             for row in csv.DictReader(f):
                 if row.get("opcost/prediction_rate"):

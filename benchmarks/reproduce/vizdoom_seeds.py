@@ -68,7 +68,7 @@ FRAME_SKIP = 4
 
 def curve(run: Path) -> tuple[list[float], list[float]]:
     rows = []
-    for path in sorted(run.glob("progress*.csv")):
+    for path in RunFolder(run).progress_files():
         with open(path, newline="") as file:
             rows += [row for row in csv.DictReader(file) if row.get("rollout/ep_rew_mean")]
     rows.sort(key=lambda row: float(row["time/total_timesteps"]))

@@ -74,7 +74,7 @@ class Checkpoint(BaseCallback):
     def save(self, with_envs: bool = True) -> None:
         """Writes the checkpoint; ``with_envs=False`` leaves the envs out (they are made anew)."""
         self.run.checkpoint_dir.mkdir(exist_ok=True)
-        partial = self.run.checkpoint_dir / "model.tmp.zip"
+        partial = self.run.partial_checkpoint_model_file()
         self.model.save(partial)
         os.replace(partial, self.run.checkpoint_model_file)
         envs = _env_states(self.envs) if with_envs and self.envs is not None else None

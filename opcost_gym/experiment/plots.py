@@ -39,7 +39,7 @@ OBSERVE_COLOUR, PREDICT_COLOUR, BOTH_COLOUR = "#d62728", "#1f77b4", "#e377c2"
 
 def _progress_rows(run: Path) -> list[dict[str, float]]:
     rows = []
-    for path in sorted(run.glob("progress*.csv"), key=lambda p: (p.name != "progress.csv", p.name)):
+    for path in RunFolder(run).progress_files():
         with open(path, newline="") as f:
             for row in csv.DictReader(f):
                 rows.append({key: float(value) for key, value in row.items() if value not in ("", None)})

@@ -9,6 +9,7 @@ A run folder holds:
   (see ``opcost_gym.experiment.checkpoint``);
 * ``monitor/`` (SB3 ``Monitor`` CSVs; ``monitor/stage<i>/`` for each curriculum stage),
   ``progress.csv`` (and a ``progress_from_<step>.csv`` for each resume) and ``tb/`` (TensorBoard);
+  other modules reach these through ``RunFolder``'s attributes and methods, never by name;
 * ``gate.pt``, for a run whose pathways a ``ForeseenErrorGate`` chooses (``TrainConfig.gate``);
 * after ``evaluate``: ``eval.json``, ``traces.csv`` and, for pixel envs, ``frames.npz``.
 
@@ -64,9 +65,29 @@ class RunFolder:
         self.state_file = self.checkpoint_dir / "state.json"
         self.resume_file = self.checkpoint_dir / "resume.pkl"
         self.gate_file = self.path / "gate.pt"
+        self.tensorboard_dir = self.path / "tb"
 
     def __str__(self) -> str:
         return str(self.path)
+
+    def progress_file(self, resumed_at: int | None = None) -> Path:
+        """``progress.csv``, or for a run resumed at step ``resumed_at`` its own ``progress_from_<step>.csv``."""
+        return self.path / ("progress.csv" if resumed_at is None else f"progress_from_{resumed_at}.csv")
+
+    def progress_files(self) -> list[Path]:
+        """Every ``progress*.csv``, the first training's first, then each resume's in step order."""
+        def resumed_at(path: Path) -> int:
+            return -1 if path.name == "progress.csv" else int(path.stem.removeprefix("progress_from_"))
+
+        return sorted(self.path.glob("progress*.csv"), key=resumed_at)
+
+    def stage_monitor_dir(self, stage: int, final: bool) -> Path:
+        """Where a curriculum stage's ``Monitor`` CSVs go: ``monitor/stage<i>/``, the run's own env ``monitor/``."""
+        return self.monitor_dir if final else self.monitor_dir / f"stage{stage}"
+
+    def partial_checkpoint_model_file(self) -> Path:
+        """Where a checkpoint's model is written before it replaces the last one."""
+        return self.checkpoint_dir / "model.tmp.zip"
 
     def is_used(self) -> bool:
         """Whether ``path`` is a file or a folder with something in it."""

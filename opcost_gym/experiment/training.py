@@ -187,10 +187,10 @@ def _train_stages(run: RunFolder, config: TrainConfig, source, stages: list[Trai
                 _fit_gate(run, config, model)
             if config.gate_start_observe is not None and config.algo == "opcost-ppo":
                 model.policy.set_gate_start(model.observing_pathway, config.gate_start_observe)
-            model.set_logger(_logger(run, "progress.csv"))
+            model.set_logger(_logger(run, run.progress_file()))
         elif resuming:
             model.set_env(env, force_reset=not restore(run, env, model))
-            model.set_logger(_logger(run, f"progress_from_{state['num_timesteps']}.csv"))
+            model.set_logger(_logger(run, run.progress_file(resumed_at=state["num_timesteps"])))
             if stop is not None:
                 stop.outcomes.extend(state.get("stage_outcomes", []))
         else:
@@ -258,14 +258,14 @@ def _stage_envs(run: RunFolder, stages: list[TrainConfig], stage: int, seed: int
         lambda: make_env(stages[stage]),
         n_envs=stages[stage].n_envs,
         seed=seed,
-        monitor_dir=str(run.monitor_dir if final else run.monitor_dir / f"stage{stage}"),
+        monitor_dir=str(run.stage_monitor_dir(stage, final)),
         monitor_kwargs={"override_existing": not append},
         vec_env_cls=SubprocVecEnv if stages[stage].subprocess_envs else DummyVecEnv,
     )
 
 
-def _logger(run: RunFolder, csv_name: str) -> Logger:
-    return Logger(str(run.path), [CSVOutputFormat(str(run.path / csv_name)), TensorBoardOutputFormat(str(run.path / "tb"))])
+def _logger(run: RunFolder, progress: Path) -> Logger:
+    return Logger(str(run.path), [CSVOutputFormat(str(progress)), TensorBoardOutputFormat(str(run.tensorboard_dir))])
 
 
 def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
