@@ -210,6 +210,15 @@ def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it
     assert cell.eval_file.stat().st_mtime_ns == mtime
 
 
+def test_the_frontier_of_a_coin_trained_run_plays_its_own_gate_not_the_coin(tmp_path):
+    run = tmp_path / "coin_trained"
+    train(TrainConfig(ENV, steps=64, random_gate=1.0, **TINY), run, progress_bar=False)
+    assert evaluate(run, episodes=2)["prediction_rate"]["mean"] == 1.0
+    gate_frontier([run], tmp_path / "frontier", rates=(0.5,), gates=("periodic",), episodes=3)
+    played = RunFolder(tmp_path / "frontier" / "periodic" / "rate0.5" / run.name).read_eval()
+    assert 0.3 < played["prediction_rate_by_steps"] < 0.6
+
+
 def test_energy_per_success_is_none_without_a_success():
     assert energy_per_success({"per_episode": [{"success": 0.0, "energy": 5.0}]}) is None
     assert energy_per_success({"per_episode": [{"success": 1.0, "energy": 5.0}, {"success": 0.0, "energy": 7.0}]}) == 12.0

@@ -12,6 +12,7 @@ played again, so a stopped frontier picks up where it was.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,11 @@ def energy_per_success(report: dict[str, Any]) -> float | None:
     return sum(e["energy"] for e in episodes) / successes if successes else None
 
 
+def _env_of(run: RunFolder):
+    """One env of the run, without the ``RandomGate`` of a coin-trained run: the gate played chooses."""
+    return make_env(dataclasses.replace(run.read_config(), random_gate=None))
+
+
 def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int):
     if name == "coin":
         return CoinGate(rate)
@@ -50,7 +56,7 @@ def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: 
         return HindsightGate(rate, name.removeprefix("hindsight-"))
     if cell.gate_file.is_file():
         return ForeseenErrorGate.load(cell.gate_file)
-    env = make_env(run.read_config())
+    env = _env_of(run)
     gate = ForeseenErrorGate(fit_foreseen_error(model, env, rate, seed=seed), rate)
     env.close()
     cell.path.mkdir(parents=True, exist_ok=True)
@@ -94,7 +100,7 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_N
             continue
         model = models.setdefault(folder.path, load_model(folder))
         config = folder.read_config()
-        env = make_env(config)
+        env = _env_of(folder)
         played = play(model, env, _gate(gate, rate, model, folder, cell, config.seed), episodes, seed=seed)
         env.close()
         cell.path.mkdir(parents=True, exist_ok=True)
