@@ -545,6 +545,10 @@ def test_a_sweep_stopped_by_sigterm_stops_its_workers(tmp_path):
     while any(is_running(pid) for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not any(is_running(pid) for pid in workers)
+    # a job that had trained wrote a checkpoint on the signal; one stopped before its start can start again
+    jobs = [RunFolder(path) for path in sorted(out.glob("lam0_seed*"))]
+    assert any(job.state_file.is_file() for job in jobs)
+    assert all(job.state_file.is_file() or job.is_unstarted() for job in jobs)
 
 
 def test_sweep_tabulates_two_lams(tmp_path):
