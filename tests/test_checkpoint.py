@@ -143,3 +143,31 @@ def test_the_clock_of_a_new_run_starts_at_zero(tmp_path, monkeypatch):
     monkeypatch.setattr("opcost_gym.experiment.checkpoint.time.perf_counter", lambda: next(clock))
     checkpoint = Checkpoint(RunFolder(tmp_path), every=10, state={}, schedule=BonusSchedule(lam=0.5))
     assert checkpoint.train_seconds() == 2.5
+
+
+def test_a_checkpoint_write_that_fails_leaves_the_last_checkpoint_whole(tmp_path, monkeypatch):
+    import errno
+
+    from opcost_gym.experiment import TrainConfig, train
+    from opcost_gym.sb3 import OpCostPPO
+
+    run = RunFolder(tmp_path / "run")
+    config = TrainConfig("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", steps=128, checkpoint_every=32, n_envs=2,
+                         n_steps=16, batch_size=32, hidden_size=16)
+    write_bytes, resume_writes = Path.write_bytes, []
+
+    def disk_full_on_the_second_checkpoint(path, data):
+        if path.name == "resume.tmp.pkl":
+            resume_writes.append(path)
+            if len(resume_writes) == 2:
+                raise OSError(errno.ENOSPC, "No space left on device")
+        return write_bytes(path, data)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(Path, "write_bytes", disk_full_on_the_second_checkpoint)
+        with pytest.raises(OSError, match="No space left on device"):
+            train(config, run.path, progress_bar=False)
+    assert sorted(p.name for p in run.checkpoint_dir.iterdir()) == ["model.zip", "resume.pkl", "state.json"]
+    assert json.loads(run.state_file.read_text())["num_timesteps"] == 32
+    assert OpCostPPO.load(run.checkpoint_model_file).num_timesteps == 32
+    assert train(None, run.path, resume=True, progress_bar=False).num_timesteps == 128

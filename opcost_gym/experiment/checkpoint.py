@@ -17,7 +17,6 @@ resumed at the end of a curriculum stage, where the envs are made anew in any ca
 
 from __future__ import annotations
 
-import os
 import pickle
 import random
 import time
@@ -28,7 +27,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from opcost_gym.experiment.run_folder import RunFolder, write_atomic
+from opcost_gym.experiment.run_folder import RunFolder
 from opcost_gym.sb3.callbacks import BonusSchedule, StopWhenSolved
 
 __all__ = ["Checkpoint", "restore"]
@@ -72,22 +71,16 @@ class Checkpoint(BaseCallback):
         return self.stopped_at is None
 
     def save(self, with_envs: bool = True) -> None:
-        """Writes the checkpoint; ``with_envs=False`` leaves the envs out (they are made anew)."""
-        self.run.checkpoint_dir.mkdir(exist_ok=True)
-        partial = self.run.partial_checkpoint_model_file()
-        self.model.save(partial)
-        os.replace(partial, self.run.checkpoint_model_file)
+        """Writes the checkpoint (``RunFolder.write_checkpoint``: a failed write leaves the last one
+        whole); ``with_envs=False`` leaves the envs out (they are made anew)."""
         envs = _env_states(self.envs) if with_envs and self.envs is not None else None
         rng = {"torch": th.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}
-        write_atomic(self.run.resume_file,
-                     pickle.dumps({"rng": rng, "envs": envs, "hidden": self.model._last_lstm_states}))
-        self.state.update(
-            num_timesteps=self.model.num_timesteps,
-            train_seconds=self.train_seconds(),
-            schedule=self.schedule.state(),
-            stage_outcomes=list(self.stop.outcomes) if self.stop is not None else [],
-        )
-        self.run.write_state(self.state)
+        state = {**self.state, "num_timesteps": self.model.num_timesteps, "train_seconds": self.train_seconds(),
+                 "schedule": self.schedule.state(),
+                 "stage_outcomes": list(self.stop.outcomes) if self.stop is not None else []}
+        resume = pickle.dumps({"rng": rng, "envs": envs, "hidden": self.model._last_lstm_states})
+        self.run.write_checkpoint(self.model.save, resume, state)
+        self.state.update(state)
         self.last = self.model.num_timesteps
 
     def train_seconds(self) -> float:

@@ -22,7 +22,7 @@ import fcntl
 import json
 import os
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -85,9 +85,6 @@ class RunFolder:
         """Where a curriculum stage's ``Monitor`` CSVs go: ``monitor/stage<i>/``, the run's own env ``monitor/``."""
         return self.monitor_dir if final else self.monitor_dir / f"stage{stage}"
 
-    def partial_checkpoint_model_file(self) -> Path:
-        """Where a checkpoint's model is written before it replaces the last one."""
-        return self.checkpoint_dir / "model.tmp.zip"
 
     def is_used(self) -> bool:
         """Whether ``path`` is a file or a folder with something in it."""
@@ -178,9 +175,24 @@ class RunFolder:
         except ValueError as error:
             raise RunError(f"{self.state_file} is corrupted: {error}") from error
 
-    def write_state(self, state: dict[str, Any]) -> None:
+    def write_checkpoint(self, save_model: Callable[[Path], None], resume: bytes, state: dict[str, Any]) -> None:
+        """Writes a checkpoint: its model (through ``save_model(path)``), ``resume.pkl`` and
+        ``state.json``, each in full to a file of its own first, then all three in place of the last
+        checkpoint's, ``state.json`` last; a write that fails (a full disk) leaves the last one whole."""
         self.checkpoint_dir.mkdir(exist_ok=True)
-        _write_json(self.state_file, state)
+        model, resume_file, state_file = (final.with_name(final.stem + ".tmp" + final.suffix)
+                                          for final in (self.checkpoint_model_file, self.resume_file, self.state_file))
+        staged = {model: self.checkpoint_model_file, resume_file: self.resume_file, state_file: self.state_file}
+        try:
+            save_model(model)
+            resume_file.write_bytes(resume)
+            state_file.write_text(json.dumps(state, indent=2))
+        except BaseException:
+            for path in staged:
+                path.unlink(missing_ok=True)
+            raise
+        for path, final in staged.items():
+            os.replace(path, final)
 
     def read_summary(self) -> dict[str, Any]:
         """``run.json``; ``RunError`` if the run has not finished training."""
