@@ -312,7 +312,7 @@ def sweep(
 @app.command()
 def demo(
     base_steps: int = typer.Option(150_000, min=1, help="env steps of the lam = 0 base run"),
-    fork_steps: int = typer.Option(50_000, min=1, help="env steps of each trade-off forked from it"),
+    fork_steps: int = typer.Option(150_000, min=1, help="env steps of each trade-off forked from it (150k: forks of 50k had not converged)"),
     episodes: int = typer.Option(50, min=1, help="evaluation episodes per run"),
     solved_at: float = typer.Option(0.8, min=0.0, max=1.0, help="evaluation success the base needs to be forked"),
     out: Path = typer.Option(Path("runs/demo"), help="demo folder (replaced if it holds an earlier demo)"),
@@ -334,7 +334,7 @@ def demo(
     if out.is_dir() and {path.name for path in out.iterdir()} <= demo_files:
         shutil.rmtree(out)  # an earlier demo, finished or not
     typer.echo(f"demo: {DEMO_ENV}; a lam = 0 base ({base_steps} steps), then forked from it for {fork_steps} steps "
-               f"each: {', '.join(DEMO_FORKS)}; 2 to 4 minutes on 2 cores")
+               f"each: {', '.join(DEMO_FORKS)}; about 5 minutes on 2 cores")
     start = time.perf_counter()
     _guard(lambda: run_jobs({runs[0]: base}, episodes=episodes, workers=1))
     _guard(lambda: run_jobs({out / name: config for name, config in forks.items()}, episodes=episodes, workers=2))
