@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from opcost_gym import OpCostWrapper
 from opcost_gym.cli import app
-from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, load_model, train
+from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, load_model, read_traces, train
 from opcost_gym.experiment.frontier import energy_per_success, gate_frontier
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
 from opcost_gym.sb3.gates import (CoinGate, ForeseenError, ForeseenErrorGate, HindsightGate, PeriodicGate,
@@ -78,7 +78,7 @@ def test_a_deployable_gates_choice_is_the_envs_pathway(gate):
     model = tick_model()
     env = OpCostWrapper(TickEnv(terminate_at=9))
     episodes = play(model, env, gate, episodes=3, seed=5)
-    assert [e["steps"] for e in episodes] == [9, 9, 9]
+    assert [e["steps"] for e in episodes] == [9, 9, 9] == [len(e["observed"]) for e in episodes]
     for episode in episodes:  # energy from each step's pathway: 2 observing, 1 predicting
         assert episode["energy"] == 2 * (9 - episode["predicted"]) + episode["predicted"]
     assert play(model, env, gate, episodes=3, seed=5) == episodes  # seeded
@@ -203,6 +203,10 @@ def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it
     report = cell.read_eval()
     assert report["episodes"] == 2 and report["gate"] == "coin" and report["rate"] == 0.5
     assert report["energy_per_success"] == energy_per_success(report)
+    traces = read_traces(cell.path)
+    assert len(traces) == sum(e["steps"] for e in report["per_episode"])
+    assert sum(1 - row["observed"] for row in traces) == sum(e["predicted"] for e in report["per_episode"])
+    assert {"episode", "step", "obstacle_distance", "next_obstacle_distance", "x", "next_x"} <= set(traces[0])
     assert (out / "frontier.png").is_file() and "| coin | rate0.5 | 1 |" in (out / "frontier.md").read_text()
     assert json.loads((out / "frontier.json").read_text())["rows"] == json.loads(json.dumps(result["rows"]))
     mtime = cell.eval_file.stat().st_mtime_ns

@@ -4,7 +4,7 @@
   pixel envs, ``frames.npz``.
 * ``episode_steps``: plays one episode of a model, step by step.
 * ``summarize``: per-episode rows to the ``eval.json`` summary (means with 95% intervals).
-* ``read_traces`` and ``prediction_rate_by``: a run's trace rows, and their prediction rate grouped by
+* ``read_traces``, ``write_traces`` and ``prediction_rate_by``: a run's trace rows, and their prediction rate grouped by
   a fact (``traces.env_facts`` says what a row records about the env).
 """
 
@@ -25,7 +25,8 @@ from opcost_gym.experiment.traces import env_facts, trace_env_kwargs
 from opcost_gym.experiment.training import load_model
 from opcost_gym.experiment.video import decision_frame, scene_and_view, write_video
 
-__all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "prediction_rate_by", "FRAME_EVERY", "EVAL_SEED"]
+__all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "write_traces", "prediction_rate_by", "FRAME_EVERY",
+           "EVAL_SEED"]
 
 FRAME_EVERY = 4
 """A pixel env's trace keeps every ``FRAME_EVERY``-th screen."""
@@ -142,7 +143,7 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
     report = {"env_id": config.env_id, "seed": seed, "deterministic": deterministic,
               **summarize(results), "per_episode": results}
     run.write_eval(report)
-    _write_traces(run.traces_file, rows)
+    write_traces(run.traces_file, rows)
     if frames:
         np.savez_compressed(run.frames_file, frames=np.stack(frames), observed=np.array(frame_observed),
                             trace_row=np.array(frame_rows))
@@ -151,7 +152,8 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
     return report
 
 
-def _write_traces(path: Path, rows: list[dict[str, Any]]) -> None:
+def write_traces(path: Path, rows: list[dict[str, Any]]) -> None:
+    """Writes trace rows to ``path`` as CSV, a column for every key any row has."""
     fields = list(dict.fromkeys(key for row in rows for key in row))
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)

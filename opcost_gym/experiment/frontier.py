@@ -1,7 +1,8 @@
 """The reference gates' frontier: what each gate keeps of a trained actor and predictor at each rate.
 
 * ``gate_frontier``: plays every reference gate (``opcost_gym.sb3.gates``) at every rate on each
-  given run's model, on the same episodes, into an ``eval.json`` per cell; then tabulates them over
+  given run's model, on the same episodes, into an ``eval.json`` and a ``traces.csv`` (each step's
+  decision and the env's facts, as ``opcost eval`` writes) per cell; then tabulates them over
   the runs (``frontier.md``, ``frontier.json``) and draws success against prediction rate
   (``frontier.png``), with the runs' own evaluations and any learned-gate forks beside them.
 * ``energy_per_success``: an evaluation's energy per successful episode.
@@ -17,11 +18,13 @@ import json
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
 from opcost_gym.experiment.config import make_env
-from opcost_gym.experiment.evaluation import EVAL_SEED, summarize
+from opcost_gym.experiment.evaluation import EVAL_SEED, summarize, write_traces
+from opcost_gym.experiment.traces import env_facts, trace_env_kwargs
 from opcost_gym.experiment.plots import frontier
 from opcost_gym.experiment.run_folder import RunError, RunFolder, write_atomic
 from opcost_gym.experiment.seeds import over_seeds
@@ -42,9 +45,25 @@ def energy_per_success(report: dict[str, Any]) -> float | None:
     return sum(e["energy"] for e in episodes) / successes if successes else None
 
 
-def _env_of(run: RunFolder):
-    """One env of the run, without the ``RandomGate`` of a coin-trained run: the gate played chooses."""
-    return make_env(dataclasses.replace(run.read_config(), random_gate=None))
+class _StepFacts(gym.Wrapper):
+    """Records ``traces.env_facts`` before and after each step, for the cell's traces."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.rows: list[dict[str, Any]] = []
+
+    def step(self, action):
+        before = env_facts(self.env)
+        result = self.env.step(action)
+        self.rows.append({**before, **{f"next_{key}": value for key, value in env_facts(self.env).items()}})
+        return result
+
+
+def _env_of(run: RunFolder) -> _StepFacts:
+    """One env of the run, without the ``RandomGate`` of a coin-trained run (the gate played chooses),
+    with the facts its traces record."""
+    config = run.read_config()
+    return _StepFacts(make_env(dataclasses.replace(config, random_gate=None), **trace_env_kwargs(config.env_id)))
 
 
 def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int):
@@ -65,8 +84,8 @@ def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: 
 
 
 def _report(episodes: list[dict[str, Any]], env_id: str, gate: str, rate: float, seed: int) -> dict[str, Any]:
-    rows = [{**e, "ticks": e["steps"], "op_counts": {"observe": e["steps"] - e["predicted"], "predict": e["predicted"]}}
-            for e in episodes]
+    rows = [{**{k: v for k, v in e.items() if k != "observed"}, "ticks": e["steps"],
+             "op_counts": {"observe": e["steps"] - e["predicted"], "predict": e["predicted"]}} for e in episodes]
     report = {"env_id": env_id, "gate": gate, "rate": rate, "seed": seed, **summarize(rows), "per_episode": rows}
     report["energy_per_success"] = energy_per_success(report)
     return report
@@ -104,6 +123,9 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_N
         played = play(model, env, _gate(gate, rate, model, folder, cell, config.seed), episodes, seed=seed)
         env.close()
         cell.path.mkdir(parents=True, exist_ok=True)
+        steps = [{"episode": i, "step": t, "observed": observed}
+                 for i, episode in enumerate(played) for t, observed in enumerate(episode["observed"])]
+        write_traces(cell.traces_file, [{**step, **facts} for step, facts in zip(steps, env.rows, strict=True)])
         cell.write_eval(_report(played, config.env_id, gate, rate, seed))
 
     methods = {"own gate": [[folder.path for folder in folders]]}

@@ -211,7 +211,8 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
     of a hindsight gate, for training ``ForeseenError``.
 
     Returns one dict per episode: ``success``, ``return_ext``, ``steps``, ``predicted``,
-    ``prediction_rate`` and ``energy`` (of the pathway each step's latent came from)."""
+    ``prediction_rate``, ``energy`` (of the pathway each step's latent came from) and ``observed``
+    (for each step, 1 where its latent was the encoding of the observation the step returned)."""
     policy: OpCostPolicy = model.policy
     observe, predict, pathways = _pathways(env)
     if gate.hindsight and any(p.random_time or p.max_ticks != 1 for p in pathways):
@@ -225,7 +226,7 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
             obs, _ = env.reset(seed=seed + episode)
             hidden = th.zeros(1, 1, policy.hidden_size)
             start = th.ones(1)
-            done, info, return_ext, energy, predicted, steps = False, {}, 0.0, 0.0, 0, 0
+            done, info, return_ext, energy, observed = False, {}, 0.0, 0.0, []
             obs_tensor = policy.obs_to_tensor(obs)[0]
             latent, hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)
             while not done:
@@ -235,7 +236,6 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
                 obs, _, terminated, truncated, info = env.step(np.array([op, *action]))
                 done, start = terminated or truncated, th.zeros(1)
                 return_ext += info["reward_ext"]
-                steps += 1
                 obs_tensor = policy.obs_to_tensor(obs)[0]
                 if gate.hindsight:
                     encoded, encoded_hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)
@@ -250,10 +250,12 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
                         latent, hidden = encoded, encoded_hidden
                 else:
                     latent, hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)
-                predicted += int(op == predict)
+                observed.append(int(op != predict))
                 energy += pathways[op].energy_cost
+            steps, predicted = len(observed), len(observed) - sum(observed)
             results.append({"success": float(info.get("is_success", 0.0)), "return_ext": return_ext, "steps": steps,
-                             "predicted": predicted, "prediction_rate": predicted / steps, "energy": energy})
+                            "predicted": predicted, "prediction_rate": predicted / steps, "energy": energy,
+                            "observed": observed})
     return results
 
 
