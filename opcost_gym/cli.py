@@ -12,6 +12,7 @@ import dataclasses
 import inspect
 import json
 import time
+import typing
 from enum import Enum
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -29,8 +30,6 @@ DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 DEMO_FORKS = {"target_prediction0.5": {"target_prediction": 0.5}, "min_success0.9": {"min_success": 0.9}}
 JSON_FIELDS = {"env_kwargs": dict, "curriculum": list, "pixel_channels": list}
 FLAGS = {"fork_from": "--from"}
-_OPTION_TYPES = {"str": str, "int": int, "float": float, "bool": bool, "float | None": Optional[float],
-                 "str | None": Optional[str]}
 
 
 class Backend(str, Enum):
@@ -71,12 +70,14 @@ def _config_fields(exclude: tuple[str, ...]) -> list[dataclasses.Field]:
 
 def _config_parameters(exclude: tuple[str, ...]) -> list[inspect.Parameter]:
     """A keyword option per ``TrainConfig`` field, JSON for the dict and list fields."""
+    from opcost_gym.experiment import TrainConfig
     from opcost_gym.experiment.config import field_help
 
+    types = typing.get_type_hints(TrainConfig)
     parameters = []
     for f in _config_fields(exclude):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        annotation = str if f.name in JSON_FIELDS else _OPTION_TYPES[f.type]
+        annotation = str if f.name in JSON_FIELDS else types[f.name]
         if f.name in JSON_FIELDS:
             default = json.dumps(default)
         help_text = field_help()[f.name].replace("``", "'") + (" (JSON)" if f.name in JSON_FIELDS else "")
