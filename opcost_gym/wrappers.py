@@ -20,9 +20,10 @@ from gymnasium.wrappers.utils import create_zero_array
 
 from opcost_gym.pathways import Pathway, default_pathways, first_observing, ops_rewards
 
-__all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "RESERVED_KEYS", "TICKS_KEY"]
+__all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "ACTION_LAYOUTS", "RESERVED_KEYS", "TICKS_KEY"]
 
 MASKED_OBS = ("zeros", "last")
+ACTION_LAYOUTS = ("dict", "box")
 TICKS_KEY = "ticks"  # only where a pathway's time cost is random
 RESERVED_KEYS = ("observed", "op", "prev_action")  # on every wrapped observation
 _PLAIN_ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
@@ -34,7 +35,10 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     The action at step t is ``(pathway for the next perception, env action now)``, pathway first:
     ``Discrete(n)`` becomes ``MultiDiscrete([n_pathways, n])``, a one-dimensional ``MultiDiscrete(v)``
     becomes ``MultiDiscrete([n_pathways, *v])`` and any other space becomes
-    ``Dict({"op": Discrete(n_pathways), "action": inner})``.
+    ``Dict({"op": Discrete(n_pathways), "action": inner})``, which SB3 rejects; for a one-dimensional
+    ``Box`` action ``action_layout="box"`` gives ``Box([0, *low], [n_pathways, *high])`` instead, whose
+    first entry picks pathway ``min(floor(x), n_pathways - 1)``, so that SB3's PPO, SAC and TD3 train
+    on it as they are.
 
     A pathway of time cost ``c`` spends ``c`` env ticks: tick 1 applies the action, ticks 2..c the
     delay action (the same action again, or a given no-op); a random time cost is drawn on each
@@ -73,6 +77,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             (the env's ``wait_action``, an action that lets the world tick while the agent stands;
             the MiniGrid presets have one and use it) or an action of the inner action space.
         masked_obs: ``"zeros"`` or ``"last"``.
+        action_layout: ``"dict"`` or, for a one-dimensional ``Box`` action, ``"box"``.
 
     Example:
         >>> import gymnasium as gym
@@ -96,6 +101,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         cost_form: str = "bonus",
         delay_action: Any = "repeat",
         masked_obs: str = "zeros",
+        action_layout: str = "dict",
     ):
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -106,6 +112,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             cost_form=cost_form,
             delay_action=delay_action,
             masked_obs=masked_obs,
+            action_layout=action_layout,
         )
         gym.Wrapper.__init__(self, env)
 
@@ -134,7 +141,20 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"actual value: {delay_action!r}"
             )
 
-        self.action_space = _augment_action_space(inner_action_space, len(self.pathways))
+        if action_layout not in ACTION_LAYOUTS:
+            raise ValueError(f"action_layout must be one of {ACTION_LAYOUTS}, actual value: {action_layout!r}")
+        self._box_layout = action_layout == "box"
+        if self._box_layout:
+            if not (isinstance(inner_action_space, spaces.Box) and len(inner_action_space.shape) == 1
+                    and np.issubdtype(inner_action_space.dtype, np.floating)):
+                raise ValueError(f"action_layout='box' needs a one-dimensional float Box action space, actual value: "
+                                 f"{inner_action_space}")
+            dtype = inner_action_space.dtype
+            self.action_space = spaces.Box(np.concatenate([[0], inner_action_space.low]).astype(dtype),
+                                           np.concatenate([[len(self.pathways)], inner_action_space.high]).astype(dtype),
+                                           dtype=dtype)
+        else:
+            self.action_space = _augment_action_space(inner_action_space, len(self.pathways))
         self._discrete_inner = isinstance(inner_action_space, spaces.Discrete)
         self._action_shape = self.action_space.shape
         self._bounds = None  # the MultiDiscrete bounds (low, high) of each entry, for a fast check
@@ -265,7 +285,11 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 (op_low, op_high), (low, high) = self._bounds
                 if type(op) is int and type(env_action) is int and op_low <= op < op_high and low <= env_action < high:
                     return op, env_action
-        if self._bounds is not None:
+        if self._box_layout:
+            values = np.asarray(action, dtype=self.action_space.dtype)
+            if values.shape == self._action_shape and self.action_space.contains(values):
+                return min(int(values[0]), len(self.pathways) - 1), values[1:]
+        elif self._bounds is not None:
             values = np.asarray(action)
             items = values.tolist() if values.shape == self._action_shape else ()
             if items and all(type(v) is int and low <= v < high for v, (low, high) in zip(items, self._bounds)):

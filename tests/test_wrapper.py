@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
+from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import SyncVectorEnv
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -481,3 +482,45 @@ def test_only_the_bonus_pays_the_gate_for_waiting_until_the_time_limit(lam):
     assert gate_return("bonus", lam, solve) == 1.0
     for form in ("charge", "penalty"):
         assert gate_return(form, lam, wait) <= 0.0 < gate_return(form, lam, solve) == pytest.approx(1.0 - lam), form
+
+
+def test_a_box_action_in_the_box_layout_picks_the_pathway_by_its_first_entry():
+    env = OpCostWrapper(gym.make("Pendulum-v1"), action_layout="box")
+    assert env.action_space == gym.spaces.Box(np.array([0, -2], np.float32), np.array([2, 2], np.float32))
+    env.reset(seed=0)
+    decoded = []
+    for first in (0.0, 0.99, 1.0, 1.7, 2.0):
+        _, _, _, _, info = env.step(np.array([first, 0.5], np.float32))
+        decoded.append(info["op"])
+    assert decoded == [0, 0, 1, 1, 1]  # floor, the top of the range belonging to the last pathway
+    obs, *_ = env.step(np.array([0.0, -1.25], np.float32))
+    assert obs["prev_action"].tolist() == [-1.25]
+    with pytest.raises(ValueError, match="action must lie in the action space"):
+        env.step(np.array([2.5, 0.0], np.float32))
+    check_env(OpCostWrapper(gym.make("Pendulum-v1"), action_layout="box"), skip_render_check=True)
+
+
+@pytest.mark.parametrize("inner, message", [
+    (gym.spaces.Discrete(3), "action_layout='box' needs a one-dimensional float Box action space"),
+    (gym.spaces.Box(0, 1, (2, 2)), "action_layout='box' needs a one-dimensional float Box action space"),
+])
+def test_the_box_layout_needs_a_flat_float_box(inner, message):
+    class Env(gym.Env):
+        observation_space = gym.spaces.Box(0, 1, (1,))
+        action_space = inner
+
+    with pytest.raises(ValueError, match=message):
+        OpCostWrapper(Env(), action_layout="box")
+    with pytest.raises(ValueError, match=r"^action_layout must be one of \('dict', 'box'\), actual value: 'flat'$"):
+        OpCostWrapper(gym.make("Pendulum-v1"), action_layout="flat")
+
+
+@pytest.mark.parametrize("algo", ["PPO", "SAC"])
+def test_stock_sb3_trains_on_a_box_action_in_the_box_layout(algo):
+    import stable_baselines3
+
+    env = OpCostWrapper(gym.make("Pendulum-v1"), action_layout="box", lam=0.1, cost_form="charge")
+    kwargs = dict(n_steps=32, batch_size=32) if algo == "PPO" else dict(learning_starts=16, batch_size=16)
+    model = getattr(stable_baselines3, algo)("MultiInputPolicy", env, seed=0, device="cpu", **kwargs)
+    model.learn(64)
+    assert model.num_timesteps == 64
