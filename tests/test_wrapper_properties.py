@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from opcost_gym import OpCostWrapper, Pathway, UniformTicks
 from opcost_gym.pathways import COST_FORMS
-from opcost_gym.wrappers import MASKED_OBS
+from opcost_gym.wrappers import ACTION_LAYOUTS, MASKED_OBS
 
 DEFAULT_EXAMPLES = 100
 SLOW_EXAMPLES = 2000
@@ -32,6 +32,7 @@ def boxes():
 def leaves():
     return st.one_of(
         boxes(),
+    st.builds(lambda n: spaces.Box(-1.0, 1.0, (n,), np.float32), st.integers(1, 3)),  # a flat action
         st.builds(spaces.Discrete, st.integers(1, 5), start=st.integers(-3, 3)),
         st.builds(spaces.MultiBinary, st.integers(1, 4)),
         st.builds(lambda nvec: spaces.MultiDiscrete(nvec), st.lists(st.integers(1, 4), min_size=1, max_size=3)),
@@ -96,6 +97,7 @@ cases = st.fixed_dictionaries({
     "cost_form": st.sampled_from(COST_FORMS),
     "masked_obs": st.sampled_from(MASKED_OBS),
     "lam": st.sampled_from([0.0, 0.3]),
+    "action_layout": st.sampled_from(ACTION_LAYOUTS),
 })
 
 
@@ -103,7 +105,8 @@ def wrap(case) -> OpCostWrapper | Exception:
     """The wrapped env, or the exception its construction raised."""
     try:
         return OpCostWrapper(GeneratedEnv(case["observation_space"], case["action_space"]), case["pathways"],
-                             lam=case["lam"], cost_form=case["cost_form"], masked_obs=case["masked_obs"])
+                             lam=case["lam"], cost_form=case["cost_form"], masked_obs=case["masked_obs"],
+                             action_layout=case["action_layout"])
     except Exception as error:  # judged by the caller
         return error
 
@@ -124,7 +127,8 @@ def check_case(case) -> None:
     if isinstance(env, Exception):  # refused at construction, with a clear error naming what to change
         event(f"refused: {type(env).__name__}")
         assert isinstance(env, (ValueError, TypeError)), repr(env)
-        assert "clash with the keys the wrapper adds" in str(env), str(env)
+        assert any(reason in str(env) for reason in ("clash with the keys the wrapper adds",
+                                                     "action_layout='box' needs a one-dimensional float Box")), str(env)
         return
     event(f"wrapped, action space {type(env.action_space).__name__}")
     record = rollout(env, seed=3)
