@@ -213,9 +213,10 @@ class TrainConfig:
             raise ValueError(f"lam_kp must be a finite number >= 0, actual value: {self.lam_kp!r}")
         if self.fork_from is not None and self.curriculum:
             raise ValueError("a fork starts from a solved run: it takes no curriculum")
-        if self.fork_from is not None and self.lam == 0 and not constraints and self.gate == "learned":
+        if (self.fork_from is not None and self.lam == 0 and not constraints and self.gate == "learned"
+                and self.random_gate is None):
             raise ValueError("a fork trades off from its first step: give --lam > 0, a constraint "
-                             "(--target-prediction, --min-success, --min-return) or --gate foreseen")
+                             "(--target-prediction, --min-success, --min-return), --random-gate or --gate foreseen")
         if constraints and self.bonus_ramp:
             raise ValueError("bonus_ramp does not apply when lam is tuned by dual ascent; leave it at 0")
         if self.gate not in GATES:
