@@ -208,6 +208,7 @@ def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it
     assert sum(1 - row["observed"] for row in traces) == sum(e["predicted"] for e in report["per_episode"])
     assert {"episode", "step", "obstacle_distance", "next_obstacle_distance", "x", "next_x"} <= set(traces[0])
     assert (out / "frontier.png").is_file() and "| coin | rate0.5 | 1 |" in (out / "frontier.md").read_text()
+    assert result["rows"][1]["prediction_rate_by_steps"] == report["prediction_rate_by_steps"]
     assert json.loads((out / "frontier.json").read_text())["rows"] == json.loads(json.dumps(result["rows"]))
     mtime = cell.eval_file.stat().st_mtime_ns
     gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl"), episodes=2)

@@ -155,6 +155,8 @@ def _rows(methods: dict[str, list[list[Path]]]) -> list[dict[str, Any]]:
                 "setting": str(Path(seed_runs[0]).parent.name),
                 "runs": [str(run) for run in seed_runs],
                 "prediction_rate": over_seeds([r["prediction_rate"]["mean"] for r in reports]),
+                "prediction_rate_by_steps": (None if any("prediction_rate_by_steps" not in r for r in reports)
+                                             else float(np.mean([r["prediction_rate_by_steps"] for r in reports]))),
                 "success": over_seeds([r["success"]["mean"] for r in reports]),
                 "per_seed_success": [r["success"]["mean"] for r in reports],
                 "energy_per_success": None if None in energies else float(np.mean(energies)),
@@ -163,16 +165,18 @@ def _rows(methods: dict[str, list[list[Path]]]) -> list[dict[str, Any]]:
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
-    lines = ["Each cell: the mean over seeds [95% bootstrap interval] · worst to best seed. Energy per",
-             "successful episode: each seed's energy over its successful episodes, averaged over seeds.", "",
-             "| gate | setting | seeds | prediction rate | success | energy per success | success per seed |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["Each cell: the mean over seeds [95% bootstrap interval] · worst to best seed. Prediction rate: the",
+             "episodes' mean, and over all steps (the rate a threshold or a budget holds). Energy per successful",
+             "episode: each seed's energy over its successful episodes, averaged over seeds.", "",
+             "| gate | setting | seeds | prediction rate | by steps | success | energy per success | success per seed |",
+             "|---|---|---|---|---|---|---|---|"]
     for row in rows:
         rate, success = row["prediction_rate"], row["success"]
         interval = "" if success["low"] is None else f" [{success['low']:.2f}, {success['high']:.2f}]"
         energy = "n/a" if row["energy_per_success"] is None else f"{row['energy_per_success']:.1f}"
         per_seed = ", ".join(f"{value:.2f}" for value in row["per_seed_success"])
-        lines.append(f"| {row['gate']} | {row['setting']} | {success['seeds']} | {rate['mean']:.2f} | "
+        by_steps = "n/a" if row["prediction_rate_by_steps"] is None else f"{row['prediction_rate_by_steps']:.2f}"
+        lines.append(f"| {row['gate']} | {row['setting']} | {success['seeds']} | {rate['mean']:.2f} | {by_steps} | "
                      f"{success['mean']:.2f}{interval} · {success['min']:.2f} to {success['max']:.2f} | {energy} | "
                      f"{per_seed} |")
     return "\n".join(lines) + "\n"
