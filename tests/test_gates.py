@@ -198,7 +198,7 @@ def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it
     out = tmp_path / "frontier"
     result = gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl"), episodes=2)
     assert [(row["gate"], row["setting"]) for row in result["rows"]] == [
-        ("own gate", base.parent.name), ("coin", "rate0.5"), ("hindsight-kl", "rate0.5")]
+        ("as trained", base.parent.name), ("coin", "rate0.5"), ("hindsight-kl", "rate0.5")]
     cell = RunFolder(out / "coin" / "rate0.5" / base.name)
     report = cell.read_eval()
     assert report["episodes"] == 2 and report["gate"] == "coin" and report["rate"] == 0.5

@@ -128,7 +128,7 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_N
         write_traces(cell.traces_file, [{**step, **facts} for step, facts in zip(steps, env.rows, strict=True)])
         cell.write_eval(_report(played, config.env_id, gate, rate, seed))
 
-    methods = {"own gate": [[folder.path for folder in folders]]}
+    methods = {"as trained": [[folder.path for folder in folders]]}  # a held base: always observe
     methods.update({gate: [[out / gate / f"rate{rate:g}" / f.path.name for f in folders] for rate in rates]
                     for gate in gates})
     for name, settings in (learned or {}).items():
