@@ -217,7 +217,10 @@ def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it
 
 def test_the_frontier_of_a_coin_trained_run_plays_its_own_gate_not_the_coin(tmp_path):
     run = tmp_path / "coin_trained"
-    train(TrainConfig(ENV, steps=64, random_gate=1.0, **TINY), run, progress_bar=False)
+    base = tmp_path / "base"
+    train(TrainConfig(ENV, steps=64, **TINY), base, progress_bar=False)
+    evaluate(base, episodes=2)
+    train(TrainConfig(ENV, steps=64, random_gate=1.0, fork_from=str(base), bonus_after=0.0, **TINY), run, progress_bar=False)
     assert evaluate(run, episodes=2)["prediction_rate"]["mean"] == 1.0
     gate_frontier([run], tmp_path / "frontier", rates=(0.5,), gates=("periodic",), episodes=3)
     played = RunFolder(tmp_path / "frontier" / "periodic" / "rate0.5" / run.name).read_eval()

@@ -261,10 +261,11 @@ def check_envs(config: TrainConfig) -> None:
             raise ValueError(f"env_kwargs {json.dumps(stage.env_kwargs)} do not fit {config.env_id}: {cause}") from None
 
 
-def make_env(config: TrainConfig, **overrides) -> gym.Env:
-    """One env of the run (``overrides`` go to ``opcost_gym.make``, e.g. ``render_mode``)."""
+def make_env(config: TrainConfig, random_gate: bool = True, **overrides) -> gym.Env:
+    """One env of the run (``overrides`` go to ``opcost_gym.make``, e.g. ``render_mode``), with the run's
+    ``RandomGate`` unless ``random_gate`` is False (for another gate to choose)."""
     env = opcost_gym.make(config.env_id, **config.wrapper_kwargs(), **config.env_kwargs, **overrides)
-    return env if config.random_gate is None else RandomGate(env, config.random_gate)
+    return env if config.random_gate is None or not random_gate else RandomGate(env, config.random_gate)
 
 
 def package_versions() -> dict[str, str]:

@@ -13,7 +13,6 @@ played again, so a stopped frontier picks up where it was.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -63,7 +62,7 @@ def _env_of(run: RunFolder) -> _StepFacts:
     """One env of the run, without the ``RandomGate`` of a coin-trained run (the gate played chooses),
     with the facts its traces record."""
     config = run.read_config()
-    return _StepFacts(make_env(dataclasses.replace(config, random_gate=None), **trace_env_kwargs(config.env_id)))
+    return _StepFacts(make_env(config, random_gate=False, **trace_env_kwargs(config.env_id)))
 
 
 def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int):
