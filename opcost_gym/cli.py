@@ -322,7 +322,8 @@ def demo(
     prediction budget of 0.5, and a success floor of 0.9) side by side, evaluate them and plot."""
     import shutil
 
-    from opcost_gym.experiment import RunFolder, TrainConfig, plot_runs, run_jobs
+    from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, plot_runs, run_jobs, use_threads
+    from opcost_gym.experiment import train as train_run
     from opcost_gym.experiment.frontier import energy_per_success
     from opcost_gym.experiment.sweep import aggregate
 
@@ -337,7 +338,10 @@ def demo(
     typer.echo(f"demo: {DEMO_ENV}; a lam = 0 base ({base_steps} steps), then forked from it for {fork_steps} steps "
                f"each: {', '.join(DEMO_FORKS)}; about 5 minutes on 2 cores")
     start = time.perf_counter()
-    _guard(lambda: run_jobs({runs[0]: base}, episodes=episodes, workers=1))
+    use_threads()
+    typer.echo("the base:")
+    _guard(lambda: (train_run(base, runs[0]), evaluate(runs[0], episodes=episodes)))  # with train's progress bar
+    typer.echo("the two forks, side by side:")
     _guard(lambda: run_jobs({out / name: config for name, config in forks.items()}, episodes=episodes, workers=2))
     written, _ = plot_runs(runs, out / "figures")
     rows = [{"run": run.name, **row, "energy_per_success": energy_per_success(RunFolder(run).read_eval())}

@@ -196,7 +196,8 @@ def _train_stages(run: RunFolder, config: TrainConfig, source, stages: list[Trai
         else:
             model.set_env(env)
         checkpoint.envs, checkpoint.stop = env, stop
-        remaining = config.steps - model.num_timesteps
+        rollout = model.n_steps * model.n_envs  # learn() trains whole rollouts: the progress bar counts them
+        remaining = -(-(config.steps - model.num_timesteps) // rollout) * rollout
         if remaining > 0:
             model.learn(remaining, callback=[schedule if final else stop, checkpoint, OpCostMetrics()],
                         reset_num_timesteps=False, progress_bar=progress_bar)
