@@ -1,6 +1,7 @@
 """The opcost command line end to end, on tiny budgets."""
 
 import csv
+import dataclasses
 import json
 import re
 import shutil
@@ -11,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -792,3 +794,37 @@ def test_use_threads_takes_half_the_free_cores_or_the_count_given(monkeypatch):
             use_threads(0)
     finally:
         th.set_num_threads(previous)
+
+
+# a bad value for every TrainConfig field that has one (booleans and the seed take any value)
+BAD_VALUES = {
+    "algo": "ppo", "steps": -5, "n_envs": 0, "lam": "nan", "bonus_after": 1.5, "bonus_metric": "kills",
+    "bonus_window": 0, "bonus_ramp": -1, "target_prediction": 1.0, "min_success": 0.0, "min_return": "inf",
+    "lam_lr": 0, "lam_kp": -1, "k": 0, "cost_form": "free", "env_kwargs": "[]", "n_steps": 0, "batch_size": 0,
+    "n_epochs": 0, "learning_rate": -1, "gamma": 0, "ent_coef": -0.1, "gate_ent_coef": "nan", "prediction_coef": -1,
+    "prediction_horizon": 0, "gate_start_observe": 1.0, "hidden_size": 0, "pixel_channels": "[1, 2]",
+    "pixel_dtype": "int8", "update_rule": "sum", "checkpoint_every": 0, "random_gate": 2, "curriculum": "{}",
+    "curriculum_after": 2, "fork_from": "no/such/run", "gate": "oracle",
+}
+ANY_VALUE = {"env_id", "seed", "subprocess_envs", "asynchronous", "hold_gate"}
+
+
+def test_every_train_option_given_a_bad_value_exits_2_in_one_line_and_makes_no_folder(tmp_path):
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    assert fields == set(BAD_VALUES) | ANY_VALUE  # a new field needs its bad value here
+    for name, value in BAD_VALUES.items():
+        flag = "--from" if name == "fork_from" else "--" + name.replace("_", "-")
+        result = invoke("train", ENV, flag, value, "--out", tmp_path / "run")
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error: "), (name, result.output)
+        assert not (tmp_path / "run").exists(), name
+
+
+@pytest.mark.parametrize("env_id", sorted(i for i, s in gym.registry.items() if str(s.entry_point).startswith("opcost_gym")))
+def test_every_env_keyword_of_every_preset_given_a_bad_value_exits_2_naming_it(env_id, tmp_path):
+    for key in gym.spec(env_id).kwargs:
+        for value in ("bogus", -1):
+            result = invoke("train", env_id, "--env-kwargs", json.dumps({key: value}), "--out", tmp_path / "run")
+            lines = result.output.strip().splitlines()
+            assert result.exit_code == 2 and len(lines) == 1 and key in lines[0], (key, value, result.output)
+            assert not (tmp_path / "run").exists()

@@ -97,6 +97,13 @@ def defend_center(frame_skip: int = 4, render_mode: str | None = None, scale_gam
     ``OpCostWrapper``."""
     from vizdoom.gymnasium_wrapper.gymnasium_env_defns import VizdoomScenarioEnv
 
+    for name, value in (("frame_skip", frame_skip), ("downscale", downscale)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, actual value: {value!r}")
+    for name, value in (("scale_game_variables", scale_game_variables), ("grey", grey), ("labels", labels)):
+        if not isinstance(value, bool):
+            raise ValueError(f"{name} must be True or False, actual value: {value!r}")
+
     env = VizdoomScenarioEnv(
         "defend_the_center.cfg",
         frame_skip=frame_skip,
