@@ -3,6 +3,7 @@
 import csv
 import dataclasses
 import json
+import os
 import re
 import shutil
 import signal
@@ -828,3 +829,33 @@ def test_every_env_keyword_of_every_preset_given_a_bad_value_exits_2_naming_it(e
             lines = result.output.strip().splitlines()
             assert result.exit_code == 2 and len(lines) == 1 and key in lines[0], (key, value, result.output)
             assert not (tmp_path / "run").exists()
+
+
+def processes_titled(prefix: str) -> list[int]:
+    found = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            if cmdline.read_bytes().startswith(prefix.encode()):
+                found.append(int(cmdline.parent.name))
+        except OSError:  # the process ended while we looked
+            continue
+    return found
+
+
+def test_a_ray_job_whose_worker_is_killed_is_retried_from_its_checkpoint(tmp_path):
+    pytest.importorskip("ray", reason="Ray is not installed: pip install 'opcost_gym[ray]'")
+    out = tmp_path / "sweep"
+    args = ["sweep", ENV, "--lam", 0, "--seeds", 1, "--steps", 6000, "--checkpoint-every", 64, *TINY, "--episodes", 2,
+            "--backend", "ray", "--out", out]
+    sweep = subprocess.Popen([sys.executable, "-m", "opcost_gym.cli", *map(str, args)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    run = RunFolder(out / "lam0_seed0")
+    wait_for(lambda: run.state_file.is_file() and processes_titled("ray::_job"), seconds=180)
+    killed = processes_titled("ray::_job")
+    for pid in killed:
+        os.kill(pid, signal.SIGKILL)  # as a lost node or the OOM killer would
+    out_text, err = sweep.communicate(timeout=300)
+    assert sweep.returncode == 0, err
+    summary = run.read_summary()
+    assert summary["resumed_at"] and summary["num_timesteps"] >= 6000
+    assert (out / "sweep.md").read_text().splitlines()[4].endswith("| 1 |")  # the row's resumed job

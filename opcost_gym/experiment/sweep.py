@@ -35,6 +35,8 @@ __all__ = ["sweep", "run_jobs", "aggregate", "BACKENDS", "run_name", "SweepError
 
 BACKENDS = ("local", "ray")
 _COLUMNS = ("success", "return_ext", "prediction_rate", "energy")
+RAY_RETRIES = 2
+"""Times Ray runs a job again after its worker process died."""
 
 
 def run_name(config: TrainConfig) -> str:
@@ -71,10 +73,14 @@ def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> tup
 def aggregate(runs: list[Path]) -> list[dict[str, Any]]:
     """One row per ``lam``: over the seeds of each run's evaluation means, ``<metric>_mean``,
     ``_low`` and ``_high`` (a 95% bootstrap interval, ``None`` for one seed), ``_iqm``, ``_min`` and
-    ``_max`` (``seeds.over_seeds``)."""
+    ``_max`` (``seeds.over_seeds``), and ``resumed``: how many of its runs resumed from a checkpoint
+    (stopped, or retried after their worker was lost)."""
     by_lam: dict[float, list[dict[str, Any]]] = {}
+    resumed: dict[float, int] = {}
     for run in map(RunFolder, runs):
-        by_lam.setdefault(run.read_config().lam, []).append(run.read_eval())
+        lam = run.read_config().lam
+        by_lam.setdefault(lam, []).append(run.read_eval())
+        resumed[lam] = resumed.get(lam, 0) + bool(run.read_summary().get("resumed_at"))
     rows = []
     for lam in sorted(by_lam):
         reports = by_lam[lam]
@@ -84,6 +90,7 @@ def aggregate(runs: list[Path]) -> list[dict[str, Any]]:
             if values:
                 stats = over_seeds(values)
                 row.update({f"{column}_{name}": stats[name] for name in ("mean", "low", "high", "iqm", "min", "max")})
+        row["resumed"] = resumed[lam]
         rows.append(row)
     return rows
 
@@ -94,7 +101,7 @@ def _write_tables(rows: list[dict[str, Any]], out: Path) -> None:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
-    header = ["λ", "seeds", "episodes"] + [c for c in _COLUMNS if f"{c}_mean" in fields]
+    header = ["λ", "seeds", "episodes"] + [c for c in _COLUMNS if f"{c}_mean" in fields] + ["resumed"]
     lines = ["Each cell: the mean over seeds [its 95% bootstrap interval; n/a for one seed].", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
@@ -102,6 +109,7 @@ def _write_tables(rows: list[dict[str, Any]], out: Path) -> None:
         for column in (c for c in _COLUMNS if f"{c}_mean" in fields):
             interval = interval_text({"low": row[f"{column}_low"], "high": row[f"{column}_high"]}, ".3f")
             cells.append(f"{row[f'{column}_mean']:.3f} [{interval}]")
+        cells.append(str(row["resumed"]))
         lines.append("| " + " | ".join(cells) + " |")
     (out / "sweep.md").write_text("\n".join(lines) + "\n")
 
@@ -220,7 +228,8 @@ def _exit_on_sigterm(signum, frame):
 def _run_on_ray(ray, jobs, address: str | None, bar: tqdm) -> list[tuple[str, str | None]]:
     if not ray.is_initialized():
         ray.init(address=address)
-    remote_job = ray.remote(num_cpus=1)(_job)
+    # a job whose worker process dies (a lost node, out of memory) is retried, from its checkpoint
+    remote_job = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(_job)
     waiting, outcomes = [remote_job.remote(*job) for job in jobs], []
     while waiting:
         done, waiting = ray.wait(waiting, num_returns=1)

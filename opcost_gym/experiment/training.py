@@ -146,6 +146,9 @@ def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, pro
         state = {"num_timesteps": 0}
     state.setdefault("stage", 0)
     state.setdefault("stages_passed_at", [])
+    state.setdefault("resumed_at", [])
+    if resume:
+        state["resumed_at"].append(state["num_timesteps"])
 
     schedule = _schedule(config)
     schedule.load_state(state.get("schedule", {}))
@@ -163,7 +166,7 @@ def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, pro
         _fit_gate(run, config, model)
     model.save(run.model_file)
     summary = {"num_timesteps": model.num_timesteps, "train_seconds": checkpoint.train_seconds(),
-               "bonus_switched_at": schedule.switched_at}
+               "bonus_switched_at": schedule.switched_at, "resumed_at": state["resumed_at"]}
     if config.curriculum:
         summary.update(stages_passed_at=state["stages_passed_at"], final_stage_reached=final)
     run.write_summary(summary)
