@@ -381,6 +381,8 @@ def test_a_run_stopped_before_its_first_checkpoint_can_be_started_again(tmp_path
         kill_at_update(patch, 1)  # dies before its first checkpoint
         invoke("train", ENV, "--steps", 256, "--checkpoint-every", 128, *TINY, "--out", run)
     assert (run / "config.json").is_file() and not (run / "checkpoints").exists()
+    (run / "checkpoints").mkdir()  # a checkpoint cut short before its state.json, which completes it
+    (run / "checkpoints" / "model.zip").write_bytes(b"half a model")
     result = invoke("train", ENV, "--steps", 32, *TINY, "--out", run)
     assert result.exit_code == 0, result.output
     assert json.loads((run / "config.json").read_text())["config"]["steps"] == 32

@@ -92,7 +92,7 @@ class RunFolder:
 
     def is_unstarted(self) -> bool:
         """Whether the folder holds a run stopped before its first checkpoint: nothing to resume."""
-        started = (self.state_file, self.model_file, self.checkpoint_model_file)
+        started = (self.state_file, self.model_file)  # state.json, written last, completes a checkpoint
         return self.config_file.is_file() and not any(path.is_file() for path in started)
 
     def create(self, config: TrainConfig) -> None:
