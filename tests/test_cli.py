@@ -833,17 +833,21 @@ def test_every_env_keyword_of_every_preset_given_a_bad_value_exits_2_naming_it(e
             assert not (tmp_path / "run").exists()
 
 
-def processes_titled(prefix: str) -> list[int]:
+def ray_jobs_training(run: Path) -> list[int]:
+    """The Ray workers running a job that holds ``run`` open (its training lock): this test's, not
+    those of another test running beside it."""
     found = []
     for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
         try:
-            if cmdline.read_bytes().startswith(prefix.encode()):
+            if cmdline.read_bytes().startswith(b"ray::_job") and any(
+                    Path(os.readlink(fd)) == run.resolve() for fd in (cmdline.parent / "fd").iterdir()):
                 found.append(int(cmdline.parent.name))
         except OSError:  # the process ended while we looked
             continue
     return found
 
 
+@pytest.mark.slow  # a Ray instance of its own: 90 s alone, and beyond 300 s once on a loaded machine
 def test_a_ray_job_whose_worker_is_killed_is_retried_from_its_checkpoint(tmp_path):
     pytest.importorskip("ray", reason="Ray is not installed: pip install 'opcost_gym[ray]'")
     out = tmp_path / "sweep"
@@ -852,9 +856,8 @@ def test_a_ray_job_whose_worker_is_killed_is_retried_from_its_checkpoint(tmp_pat
     sweep = subprocess.Popen([sys.executable, "-m", "opcost_gym.cli", *map(str, args)], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     run = RunFolder(out / "lam0_seed0")
-    wait_for(lambda: run.state_file.is_file() and processes_titled("ray::_job"), seconds=180)
-    killed = processes_titled("ray::_job")
-    for pid in killed:
+    wait_for(lambda: run.state_file.is_file() and ray_jobs_training(run.path), seconds=180)
+    for pid in ray_jobs_training(run.path):
         os.kill(pid, signal.SIGKILL)  # as a lost node or the OOM killer would
     out_text, err = sweep.communicate(timeout=300)
     assert sweep.returncode == 0, err
