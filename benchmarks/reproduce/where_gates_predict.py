@@ -43,7 +43,7 @@ def main() -> None:
         cells = [args.frontier / gate / f"rate{args.rate:g}" / seed.name for seed in seeds]
         lines[gate] = pooled(cells, args.fact, args.limit)
     values = sorted({value for line in lines.values() for value in line})
-    print(f"{args.fact} (>= {args.limit} pooled), {len(seeds)} seeds: prediction rate (steps)")
+    print(f"{args.fact} (>= {args.limit} pooled), {len(seeds)} seeds: prediction rate (steps):\n")
     print("| gate | " + " | ".join(f"{v}{'+' if v == args.limit else ''}" for v in values) + " |")
     print("|---|" + "---|" * len(values))
     for name, line in lines.items():
