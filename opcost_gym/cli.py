@@ -336,7 +336,7 @@ def demo(
     if out.is_dir() and {path.name for path in out.iterdir()} <= demo_files:
         shutil.rmtree(out)  # an earlier demo, finished or not
     typer.echo(f"demo: {DEMO_ENV}; a lam = 0 base ({base_steps} steps), then forked from it for {fork_steps} steps "
-               f"each: {', '.join(DEMO_FORKS)}; about 5 minutes on 2 cores")
+               f"each: {', '.join(DEMO_FORKS)}; 2 to 5 minutes on 2 cores")
     start = time.perf_counter()
     use_threads()
     typer.echo("the base:")
