@@ -7,6 +7,8 @@
 * ``evaluation``: ``evaluate`` a run into ``eval.json`` and traces; ``traces``: what a trace records.
 * ``plots``: the paper's figures from run folders.
 * ``sweep``: train and evaluate many configs, locally or on Ray, and tabulate them.
+* ``frontier``: the reference gates (``opcost_gym.sb3.gates``) played on runs' models at each rate,
+  tabulated and drawn beside learned gates.
 """
 
 from opcost_gym.experiment.config import TrainConfig, make_env
