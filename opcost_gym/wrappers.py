@@ -20,11 +20,14 @@ from gymnasium.wrappers.utils import create_zero_array
 
 from opcost_gym.pathways import Pathway, default_pathways, first_observing, ops_rewards
 
-__all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "ACTION_LAYOUTS", "RESERVED_KEYS", "TICKS_KEY"]
+__all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "ACTION_LAYOUTS", "RESERVED_KEYS", "TICKS_KEY", "REWARD_EXT_KEY",
+           "REWARD_OPS_KEY", "OP_KEY", "OBSERVED_KEY", "ENERGY_KEY", "EPISODE_KEY"]
 
 MASKED_OBS = ("zeros", "last")
 ACTION_LAYOUTS = ("dict", "box")
-TICKS_KEY = "ticks"  # only where a pathway's time cost is random
+TICKS_KEY = "ticks"  # only where a pathway's time cost is random; in every step's info too
+REWARD_EXT_KEY, REWARD_OPS_KEY, OP_KEY, OBSERVED_KEY, ENERGY_KEY = "reward_ext", "reward_ops", "op", "observed", "energy"
+EPISODE_KEY = "opcost_episode"  # in the info of an episode's last step
 RESERVED_KEYS = ("observed", "op", "prev_action")  # on every wrapped observation
 _PLAIN_ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
 
@@ -265,15 +268,15 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._episode.ticks += ticks
         info = {
             **info,
-            "reward_ext": reward_ext,
-            "reward_ops": reward_ops,
-            "op": op,
-            "observed": observes,
-            "ticks": ticks,
-            "energy": energy,
+            REWARD_EXT_KEY: reward_ext,
+            REWARD_OPS_KEY: reward_ops,
+            OP_KEY: op,
+            OBSERVED_KEY: observes,
+            TICKS_KEY: ticks,
+            ENERGY_KEY: energy,
         }
         if terminated or truncated:
-            info["opcost_episode"] = self._episode.summary()
+            info[EPISODE_KEY] = self._episode.summary()
         reward = reward_ext + self._lam * reward_ops
         return self._augment(delivered, op, observes, prev_action, ticks), reward, terminated, truncated, info
 

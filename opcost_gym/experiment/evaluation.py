@@ -24,6 +24,7 @@ from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.experiment.traces import env_facts, trace_env_kwargs
 from opcost_gym.experiment.training import load_model
 from opcost_gym.experiment.video import decision_frame, scene_and_view, write_video
+from opcost_gym.wrappers import EPISODE_KEY, OBSERVED_KEY, OP_KEY, REWARD_EXT_KEY, REWARD_OPS_KEY
 
 __all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "write_traces", "prediction_rate_by", "FRAME_EVERY",
            "EVAL_SEED"]
@@ -114,21 +115,21 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
         return_ext, info, decisions = 0.0, {}, []
         for step, (facts, action, info) in enumerate(episode_steps(model, env, seed + episode, deterministic)):
             if episode < video:
-                decisions.append(bool(info["observed"]))
+                decisions.append(bool(info[OBSERVED_KEY]))
                 video_frames.append(decision_frame(*scene_and_view(env), decisions))
-            return_ext += info["reward_ext"]
+            return_ext += info[REWARD_EXT_KEY]
             next_facts = {f"next_{key}": value for key, value in env_facts(env).items()}
             rows.append({
                 "episode": episode, "step": step, **facts,
-                "op": info["op"], "pathway": pathway_names[info["op"]], "observed": int(info["observed"]),
-                "action": int(np.asarray(action)[1]), "reward_ext": info["reward_ext"], "reward_ops": info["reward_ops"],
+                "op": info[OP_KEY], "pathway": pathway_names[info[OP_KEY]], "observed": int(info[OBSERVED_KEY]),
+                "action": int(np.asarray(action)[1]), "reward_ext": info[REWARD_EXT_KEY], "reward_ops": info[REWARD_OPS_KEY],
                 **next_facts,
             })
             if has_screen and step % FRAME_EVERY == 0:
                 frames.append(env.get_wrapper_attr("last_screen"))
-                frame_observed.append(int(info["observed"]))
+                frame_observed.append(int(info[OBSERVED_KEY]))
                 frame_rows.append(len(rows) - 1)
-        summary = info["opcost_episode"]
+        summary = info[EPISODE_KEY]
         results.append({
             "success": float(info["is_success"]) if "is_success" in info else None,
             "return_ext": return_ext,

@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from opcost_gym.wrappers import EPISODE_KEY, OBSERVED_KEY, REWARD_EXT_KEY
+
 __all__ = ["OpCostMetrics", "BonusSchedule", "ConstrainedLam", "StopWhenSolved", "BONUS_METRICS", "CONSTRAINTS"]
 
 BONUS_METRICS = ("success", "return")
@@ -52,10 +54,10 @@ class OpCostMetrics(BaseCallback):
         if self._running_returns is None:
             self._running_returns = np.zeros(len(infos))
         for index, info in enumerate(infos):
-            self._observed += int(info["observed"])
+            self._observed += int(info[OBSERVED_KEY])
             self._steps += 1
-            self._running_returns[index] += info["reward_ext"]
-            episode = info.get("opcost_episode")
+            self._running_returns[index] += info[REWARD_EXT_KEY]
+            episode = info.get(EPISODE_KEY)
             if episode is not None:
                 self.episode_prediction_rates.append(episode["prediction_rate"])
                 self.episode_energies.append(episode["energy"])
@@ -276,7 +278,7 @@ class ConstrainedLam(BonusSchedule):
 
     def _measure(self, info: dict[str, Any]) -> float:
         if self.constraint == "target_prediction":
-            return float(info["opcost_episode"]["prediction_rate"])
+            return float(info[EPISODE_KEY]["prediction_rate"])
         if self.constraint == "min_success":
             if "is_success" not in info:
                 raise ValueError("min_success needs an env that reports info['is_success']; give min_return instead")

@@ -26,6 +26,7 @@ from torch import nn
 
 from opcost_gym.pathways import first_observing
 from opcost_gym.sb3.policy import OpCostPolicy
+from opcost_gym.wrappers import REWARD_EXT_KEY
 
 __all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "RunningThreshold",
            "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "GATE_NAMES"]
@@ -235,7 +236,7 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
                 op = predict if np.all(gate.choose_next(policy, latent, action)) and not gate.hindsight else observe
                 obs, _, terminated, truncated, info = env.step(np.array([op, *action]))
                 done, start = terminated or truncated, th.zeros(1)
-                return_ext += info["reward_ext"]
+                return_ext += info[REWARD_EXT_KEY]
                 obs_tensor = policy.obs_to_tensor(obs)[0]
                 if gate.hindsight:
                     encoded, encoded_hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)

@@ -24,6 +24,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 
 from opcost_gym.pathways import first_observing
 from opcost_gym.sb3.policy import OpCostPolicy, StreamOutputs
+from opcost_gym.wrappers import REWARD_EXT_KEY, TICKS_KEY
 
 __all__ = ["OpCostPPO", "TwoStreamRolloutBuffer", "gae", "clipped_surrogate", "two_stream_loss"]
 
@@ -360,9 +361,9 @@ class OpCostPPO(RecurrentPPO):
             if not callback.on_step():
                 return False
             self._update_info_buffer(infos, dones)
-            ext_rewards = np.array([info["reward_ext"] for info in infos], dtype=np.float32)
+            ext_rewards = np.array([info[REWARD_EXT_KEY] for info in infos], dtype=np.float32)
             # in float64, so that a one-tick step bootstraps with gamma exactly as SB3 does
-            discounts = self.gamma ** np.array([info["ticks"] for info in infos], dtype=np.float64)
+            discounts = self.gamma ** np.array([info[TICKS_KEY] for info in infos], dtype=np.float64)
             for idx, done in enumerate(dones):
                 if done and infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated"):
                     terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
