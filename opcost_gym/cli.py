@@ -68,6 +68,12 @@ def _config_fields(exclude: tuple[str, ...]) -> list[dataclasses.Field]:
     return [f for f in dataclasses.fields(TrainConfig) if f.name != "env_id" and f.name not in exclude]
 
 
+def _field_default(f: dataclasses.Field) -> Any:
+    """A ``TrainConfig`` field's default, as its option takes it (JSON for the dict and list fields)."""
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    return json.dumps(default) if f.name in JSON_FIELDS else default
+
+
 def _config_parameters(exclude: tuple[str, ...]) -> list[inspect.Parameter]:
     """A keyword option per ``TrainConfig`` field, JSON for the dict and list fields."""
     from opcost_gym.experiment import TrainConfig
@@ -76,10 +82,8 @@ def _config_parameters(exclude: tuple[str, ...]) -> list[inspect.Parameter]:
     types = typing.get_type_hints(TrainConfig)
     parameters = []
     for f in _config_fields(exclude):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        default = _field_default(f)
         annotation = str if f.name in JSON_FIELDS else types[f.name]
-        if f.name in JSON_FIELDS:
-            default = json.dumps(default)
         help_text = field_help()[f.name].replace("``", "'") + (" (JSON)" if f.name in JSON_FIELDS else "")
         flags = [FLAGS[f.name]] if f.name in FLAGS else []
         parameters.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation,
@@ -129,13 +133,11 @@ def _checked_config(env_id: str, **options):
 
 def _given_options(**options) -> list[str]:
     """The ``train`` options given a value other than their default, as flags."""
-    defaults = {f.name: (f.default if f.default is not dataclasses.MISSING else f.default_factory())
-                for f in _config_fields(())}
+    defaults = {f.name: _field_default(f) for f in _config_fields(())}
     defaults.update(env_id=None, out=None)
     given = []
     for name, value in options.items():
-        default = json.dumps(defaults[name]) if name in JSON_FIELDS else defaults[name]
-        if value != default:
+        if value != defaults[name]:
             given.append("ENV_ID" if name == "env_id" else FLAGS.get(name, "--" + name.replace("_", "-")))
     return given
 

@@ -14,8 +14,8 @@ from typing import Sequence, Union
 
 import numpy as np
 
-__all__ = ["Pathway", "UniformTicks", "CategoricalTicks", "default_pathways", "first_observing", "COST_FORMS",
-           "ops_rewards"]
+__all__ = ["Pathway", "UniformTicks", "CategoricalTicks", "default_pathways", "first_observing", "first_predicting",
+           "COST_FORMS", "ops_rewards"]
 
 COST_FORMS = ("bonus", "charge", "penalty")
 
@@ -154,6 +154,15 @@ def first_observing(pathways: Sequence[Pathway]) -> int:
     """The index of the first observing pathway: the one a reset reports, a held gate holds and a
     random gate observes with."""
     return next(i for i, pathway in enumerate(pathways) if pathway.observes)
+
+
+def first_predicting(pathways: Sequence[Pathway], needed_by: str = "a gate") -> int:
+    """The index of the first pathway that does not observe, the one a gate predicts with;
+    ``ValueError`` naming ``needed_by`` where every pathway observes."""
+    predicting = [i for i, pathway in enumerate(pathways) if not pathway.observes]
+    if not predicting:
+        raise ValueError(f"{needed_by} needs a pathway with observes=False to predict with")
+    return predicting[0]
 
 
 def ops_rewards(pathways: Sequence[Pathway], cost_form: str) -> tuple[float, ...]:

@@ -18,7 +18,7 @@ from gymnasium import spaces
 from gymnasium.error import CustomSpaceError
 from gymnasium.wrappers.utils import create_zero_array
 
-from opcost_gym.pathways import Pathway, default_pathways, first_observing, ops_rewards
+from opcost_gym.pathways import Pathway, default_pathways, first_observing, first_predicting, ops_rewards
 
 __all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "ACTION_LAYOUTS", "RESERVED_KEYS", "TICKS_KEY", "REWARD_EXT_KEY",
            "REWARD_OPS_KEY", "OP_KEY", "OBSERVED_KEY", "ENERGY_KEY", "EPISODE_KEY"]
@@ -389,11 +389,9 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         if not isinstance(env.action_space, gym.spaces.MultiDiscrete):
             raise TypeError(f"RandomGate needs an OpCostWrapper with a MultiDiscrete action space, actual: {env.action_space}")
         pathways = env.get_wrapper_attr("pathways")
-        if all(p.observes for p in pathways):
-            raise ValueError("RandomGate needs a pathway with observes=False to predict with")
+        self._predict_op = first_predicting(pathways, "RandomGate")
         self.predict_probability = float(predict_probability)
         self._observe_op = first_observing(pathways)
-        self._predict_op = next(i for i, p in enumerate(pathways) if not p.observes)
 
     def action(self, action):
         action = np.array(action)

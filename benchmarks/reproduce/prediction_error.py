@@ -16,6 +16,7 @@ import numpy as np
 import torch as th
 
 from opcost_gym.experiment import RunFolder, load_model, make_env
+from opcost_gym.pathways import first_predicting
 from opcost_gym.sb3.gates import realised_error
 
 
@@ -23,7 +24,7 @@ def errors_by_steps(run: Path, episodes: int, horizon: int, seed: int) -> tuple[
     model = load_model(run)
     policy = model.policy
     env = make_env(RunFolder(run).read_config())
-    predict = next(i for i, p in enumerate(env.get_wrapper_attr("pathways")) if not p.observes)
+    predict = first_predicting(env.get_wrapper_attr("pathways"))
     dims = list(policy.action_space.nvec[1:])
     rng = np.random.default_rng(seed)
     latent_errors = [[] for _ in range(horizon)]

@@ -11,11 +11,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
 
 from opcost_gym.experiment import RunFolder
-from opcost_gym.experiment.frontier import energy_per_success
-from opcost_gym.experiment.seeds import interval_text, over_seeds
+from opcost_gym.experiment.frontier import over_seed_runs
+from opcost_gym.experiment.seeds import interval_text
 
 
 def row(setting: Path) -> str:
@@ -23,16 +22,14 @@ def row(setting: Path) -> str:
                   key=lambda p: int(p.name.removeprefix("seed")))
     if not runs:
         return f"| {setting.parent.name}/{setting.name} | 0 | | | | | |"
-    reports = [RunFolder(run).read_eval() for run in runs]
-    rate = over_seeds([r["prediction_rate"]["mean"] for r in reports])
-    success = over_seeds([r["success"]["mean"] for r in reports])
-    steps = np.mean([r["steps"]["mean"] for r in reports])
-    energies = [energy_per_success(r) for r in reports]
-    energy = "n/a" if None in energies else f"{np.mean(energies):.1f}"
-    per_seed = ", ".join(f"{run.name.removeprefix('seed')}: {r['success']['mean']:.2f}" for run, r in zip(runs, reports))
-    return (f"| {setting.parent.name}/{setting.name} | {len(runs)} | {rate['mean']:.2f} | "
+    summary = over_seed_runs(runs)
+    success = summary["success"]
+    energy = "n/a" if summary["energy_per_success"] is None else f"{summary['energy_per_success']:.1f}"
+    per_seed = ", ".join(f"{run.name.removeprefix('seed')}: {value:.2f}"
+                         for run, value in zip(runs, summary["per_seed_success"]))
+    return (f"| {setting.parent.name}/{setting.name} | {len(runs)} | {summary['prediction_rate']['mean']:.2f} | "
             f"{success['mean']:.2f} [{interval_text(success)}] · {success['min']:.2f} to {success['max']:.2f} | "
-            f"{steps:.1f} | {energy} | {per_seed} |")
+            f"{summary['steps']:.1f} | {energy} | {per_seed} |")
 
 
 def main() -> None:

@@ -8,7 +8,7 @@ import gymnasium as gym
 
 from opcost_gym.wrappers import OpCostWrapper
 
-__all__ = ["register_envs", "make", "OPCOST_IDS"]
+__all__ = ["register_envs", "make", "check_counts", "OPCOST_IDS"]
 
 _WRAPPER_KWARGS = tuple(name for name in inspect.signature(OpCostWrapper).parameters if name != "env")
 
@@ -20,6 +20,14 @@ OPCOST_IDS = (
     "OpCost-Vizdoom-DefendCenter-v0",
     "OpCost-Vizdoom-DefendCenter-v1",
 )
+
+
+def check_counts(**counts: tuple[object, int]) -> None:
+    """``ValueError`` naming the first of a preset's ``counts`` (``name=(value, least)``) that is not an
+    integer of at least ``least`` (the inner env would fail an ``assert`` deep inside, or accept it)."""
+    for name, (value, least) in counts.items():
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise ValueError(f"{name} must be an integer >= {least}, actual value: {value!r}")
 
 
 def register_envs() -> None:

@@ -23,6 +23,7 @@ from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX, STATE_TO_IDX
 from minigrid.core.world_object import Wall
 from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 
+from opcost_gym.envs import check_counts
 from opcost_gym.pathways import Pathway, UniformTicks
 from opcost_gym.wrappers import OpCostWrapper
 
@@ -220,14 +221,6 @@ class FastMultiRoomEnv(FastAgentView, MultiRoomEnv):
     """MiniGrid's ``MultiRoomEnv`` with ``FastAgentView``."""
 
 
-def _check_counts(**counts: tuple[Any, int]) -> None:
-    """``ValueError`` naming the first of ``counts`` (``name=(value, least)``) that is not an integer of at
-    least ``least`` (MiniGrid would fail an ``assert`` deep inside, or accept it)."""
-    for name, (value, least) in counts.items():
-        if isinstance(value, bool) or not isinstance(value, int) or value < least:
-            raise ValueError(f"{name} must be an integer >= {least}, actual value: {value!r}")
-
-
 def dynamic_obstacles(
     size: int = 8,
     n_obstacles: int = 4,
@@ -248,7 +241,7 @@ def dynamic_obstacles(
     every step (energy ``k``), in place of the default pathways. The other keywords go to
     ``OpCostWrapper``.
     """
-    _check_counts(size=(size, 4), n_obstacles=(n_obstacles, 0))
+    check_counts(size=(size, 4), n_obstacles=(n_obstacles, 0))
     if observe_ticks is not None:
         if "pathways" in wrapper_kwargs:
             raise ValueError("give observe_ticks or pathways, not both")
@@ -276,7 +269,7 @@ def multi_room(
     """MultiRoom (paper 3.2): cross ``n_rooms`` rooms of at most ``max_room_size`` cells a side,
     opening each door, to the goal in the last room. Actions are MiniGrid's ``Discrete(7)``. On
     delay ticks the agent stands (``delay_action="wait"``). The other keywords go to ``OpCostWrapper``."""
-    _check_counts(n_rooms=(n_rooms, 1), max_room_size=(max_room_size, 4))
+    check_counts(n_rooms=(n_rooms, 1), max_room_size=(max_room_size, 4))
     env: gym.Env = FastMultiRoomEnv(
         minNumRooms=n_rooms,
         maxNumRooms=n_rooms,

@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from opcost_gym.envs import check_counts
 from opcost_gym.wrappers import OpCostWrapper
 
 __all__ = ["DownscaleScreen", "ScaleGameVariables", "defend_center", "DEFEND_CENTER_FULL"]
@@ -97,9 +98,7 @@ def defend_center(frame_skip: int = 4, render_mode: str | None = None, scale_gam
     ``OpCostWrapper``."""
     from vizdoom.gymnasium_wrapper.gymnasium_env_defns import VizdoomScenarioEnv
 
-    for name, value in (("frame_skip", frame_skip), ("downscale", downscale)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, actual value: {value!r}")
+    check_counts(frame_skip=(frame_skip, 1), downscale=(downscale, 1))
     for name, value in (("scale_game_variables", scale_game_variables), ("grey", grey), ("labels", labels)):
         if not isinstance(value, bool):
             raise ValueError(f"{name} must be True or False, actual value: {value!r}")

@@ -6,6 +6,7 @@
   the runs (``frontier.md``, ``frontier.json``) and draws success against prediction rate
   (``frontier.png``), with the runs' own evaluations and any learned-gate forks beside them.
 * ``energy_per_success``: an evaluation's energy per successful episode.
+* ``over_seed_runs``: a setting's evaluations summarised over its seed runs, as a frontier row holds them.
 
 Cells are laid out as ``OUT/<gate>/rate<r>/<run name>/eval.json``; a cell already evaluated is not
 played again, so a stopped frontier picks up where it was.
@@ -31,7 +32,7 @@ from opcost_gym.experiment.training import load_model
 from opcost_gym.sb3.gates import (GATE_NAMES, CoinGate, ForeseenErrorGate, HindsightGate, PeriodicGate,
                                   fit_foreseen_error, play)
 
-__all__ = ["gate_frontier", "energy_per_success", "DEFAULT_RATES"]
+__all__ = ["gate_frontier", "energy_per_success", "over_seed_runs", "DEFAULT_RATES"]
 
 DEFAULT_RATES = (0.25, 0.5, 0.75, 0.9)
 
@@ -58,11 +59,10 @@ class _StepFacts(gym.Wrapper):
         return result
 
 
-def _env_of(run: RunFolder) -> _StepFacts:
-    """One env of the run, without the ``RandomGate`` of a coin-trained run (the gate played chooses),
-    with the facts its traces record."""
+def _env_of(run: RunFolder) -> gym.Env:
+    """One env of the run, without the ``RandomGate`` of a coin-trained run: the gate played chooses."""
     config = run.read_config()
-    return _StepFacts(make_env(config, random_gate=False, **trace_env_kwargs(config.env_id)))
+    return make_env(config, random_gate=False, **trace_env_kwargs(config.env_id))
 
 
 def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int):
@@ -118,7 +118,7 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_N
             continue
         model = models.setdefault(folder.path, load_model(folder))
         config = folder.read_config()
-        env = _env_of(folder)
+        env = _StepFacts(_env_of(folder))
         played = play(model, env, _gate(gate, rate, model, folder, cell, config.seed), episodes, seed=seed)
         env.close()
         cell.path.mkdir(parents=True, exist_ok=True)
@@ -143,24 +143,27 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_N
     return {"rows": rows}
 
 
+def over_seed_runs(seed_runs: list[Path]) -> dict[str, Any]:
+    """The evaluations of a setting's seed runs: ``over_seeds`` of their prediction rates and success,
+    the mean over seeds of the rate over all steps, of steps an episode and of energy per successful
+    episode (``None`` where a seed lacks it), and each seed's success."""
+    reports = [RunFolder(run).read_eval() for run in seed_runs]
+    energies = [energy_per_success(report) for report in reports]
+    return {
+        "runs": [str(run) for run in seed_runs],
+        "prediction_rate": over_seeds([r["prediction_rate"]["mean"] for r in reports]),
+        "prediction_rate_by_steps": (None if any("prediction_rate_by_steps" not in r for r in reports)
+                                     else float(np.mean([r["prediction_rate_by_steps"] for r in reports]))),
+        "success": over_seeds([r["success"]["mean"] for r in reports]),
+        "per_seed_success": [r["success"]["mean"] for r in reports],
+        "steps": float(np.mean([r["steps"]["mean"] for r in reports])),
+        "energy_per_success": None if None in energies else float(np.mean(energies)),
+    }
+
+
 def _rows(methods: dict[str, list[list[Path]]]) -> list[dict[str, Any]]:
-    rows = []
-    for name, settings in methods.items():
-        for seed_runs in settings:
-            reports = [RunFolder(run).read_eval() for run in seed_runs]
-            energies = [energy_per_success(report) for report in reports]
-            rows.append({
-                "gate": name,
-                "setting": str(Path(seed_runs[0]).parent.name),
-                "runs": [str(run) for run in seed_runs],
-                "prediction_rate": over_seeds([r["prediction_rate"]["mean"] for r in reports]),
-                "prediction_rate_by_steps": (None if any("prediction_rate_by_steps" not in r for r in reports)
-                                             else float(np.mean([r["prediction_rate_by_steps"] for r in reports]))),
-                "success": over_seeds([r["success"]["mean"] for r in reports]),
-                "per_seed_success": [r["success"]["mean"] for r in reports],
-                "energy_per_success": None if None in energies else float(np.mean(energies)),
-            })
-    return rows
+    return [{"gate": name, "setting": str(Path(seed_runs[0]).parent.name), **over_seed_runs(seed_runs)}
+            for name, settings in methods.items() for seed_runs in settings]
 
 
 def _table(rows: list[dict[str, Any]]) -> str:

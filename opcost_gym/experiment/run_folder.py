@@ -85,7 +85,6 @@ class RunFolder:
         """Where a curriculum stage's ``Monitor`` CSVs go: ``monitor/stage<i>/``, the run's own env ``monitor/``."""
         return self.monitor_dir if final else self.monitor_dir / f"stage{stage}"
 
-
     def is_used(self) -> bool:
         """Whether ``path`` is a file or a folder with something in it."""
         return self.path.is_file() or (self.path.exists() and any(self.path.iterdir()))

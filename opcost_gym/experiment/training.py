@@ -29,6 +29,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from opcost_gym.experiment.checkpoint import Checkpoint, restore
 from opcost_gym.experiment.config import TrainConfig, make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
+from opcost_gym.pathways import first_predicting
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.callbacks import CONSTRAINTS
 from opcost_gym.sb3.gates import ForeseenErrorGate, fit_foreseen_error
@@ -103,11 +104,10 @@ def _fit_gate(run: RunFolder, config: TrainConfig, model) -> None:
     """Fits a ``ForeseenErrorGate`` for ``model`` at the config's rate, lets it choose the model's
     pathways and saves it in the run folder."""
     env = make_env(config)
-    pathways = env.get_wrapper_attr("pathways")
     head = fit_foreseen_error(model, env, config.target_prediction, seed=config.seed)
-    env.close()
     gate = ForeseenErrorGate(head, config.target_prediction)
-    model.set_gate(gate, next(i for i, p in enumerate(pathways) if not p.observes))
+    model.set_gate(gate, first_predicting(env.get_wrapper_attr("pathways")))
+    env.close()
     gate.save(run.gate_file)
 
 

@@ -24,7 +24,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
-from opcost_gym.pathways import first_observing
+from opcost_gym.pathways import first_observing, first_predicting
 from opcost_gym.sb3.policy import OpCostPolicy
 from opcost_gym.wrappers import REWARD_EXT_KEY
 
@@ -194,14 +194,6 @@ class ForeseenErrorGate:
         return gate
 
 
-def _pathways(env: gym.Env) -> tuple[int, int, list]:
-    pathways = list(env.get_wrapper_attr("pathways"))
-    predicting = [i for i, p in enumerate(pathways) if not p.observes]
-    if not predicting:
-        raise ValueError("a gate needs a pathway with observes=False to predict with")
-    return first_observing(pathways), predicting[0], pathways
-
-
 def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None) -> list[dict[str, Any]]:
     """Plays ``episodes`` episodes of ``model`` (an ``OpCostPPO`` or ``RecurrentPPO`` with an
     ``OpCostPolicy``) on ``env``, episode ``i`` reset with ``seed + i``, with ``gate`` choosing between the
@@ -215,7 +207,8 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
     ``prediction_rate``, ``energy`` (of the pathway each step's latent came from) and ``observed``
     (for each step, 1 where its latent was the encoding of the observation the step returned)."""
     policy: OpCostPolicy = model.policy
-    observe, predict, pathways = _pathways(env)
+    pathways = env.get_wrapper_attr("pathways")
+    observe, predict = first_observing(pathways), first_predicting(pathways)
     if gate.hindsight and any(p.random_time or p.max_ticks != 1 for p in pathways):
         raise ValueError("a hindsight gate needs synchronous pathways of one tick each: its env observes every step")
     rng = np.random.default_rng(seed)

@@ -263,8 +263,7 @@ class OpCostPPO(RecurrentPPO):
     even coin-flip gate from the start broke base learning on two seeds in five. ``prediction_coef``
     weighs the latent-prediction loss (by default 1 under the replace rule and 0 under the fused
     one, whose cell sees the encoding it would predict; 0 trains the predictor through return only,
-    as the paper does). These defaults are the
-    command line's recipe. ``gate``, where set (e.g. a
+    as the paper does). These defaults are the command line's recipe. ``gate``, where set (e.g. a
     ``gates.ForeseenErrorGate``), chooses every pathway in place of the gate head, in training and in
     ``predict``, and the gate head is not trained; it is not saved with the model.
     Other arguments are ``RecurrentPPO``'s; pass ``OpCostMetrics()`` to ``learn`` to log the
