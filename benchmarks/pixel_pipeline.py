@@ -17,11 +17,11 @@ import timeit
 import numpy as np
 import torch as th
 
-from opcost_gym.envs.vizdoom import _block_mean
+from opcost_gym.envs import block_mean
 from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, nature_cnn, small_pixel_cnn
 
 
-def former_block_mean(screen: np.ndarray, factor: int, grey: bool) -> np.ndarray:
+def formerblock_mean(screen: np.ndarray, factor: int, grey: bool) -> np.ndarray:
     """``DownscaleScreen``'s block means before: one uint32 slice per offset in the block."""
     h, w, c = screen.shape
     f = factor
@@ -39,9 +39,9 @@ def block_means(repeats: int) -> None:
     for grey in (True, False):
         for factor in (2, 4):
             for screen in screens:
-                assert np.array_equal(former_block_mean(screen, factor, grey), _block_mean(screen, factor, grey))
+                assert np.array_equal(formerblock_mean(screen, factor, grey), block_mean(screen, factor, grey))
             times = [min(timeit.repeat(lambda: [fn(s, factor, grey) for s in screens], number=repeats, repeat=3))
-                     / (repeats * len(screens)) * 1e6 for fn in (former_block_mean, _block_mean)]
+                     / (repeats * len(screens)) * 1e6 for fn in (former_block_mean, block_mean)]
             name = f"{'grey' if grey else 'colour'}, factor {factor}"
             print(f"{name:40s} {times[0]:10.1f} {times[1]:8.1f} {times[0] / times[1]:6.2f}")
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import json
+import os
 import time
 import typing
 from enum import Enum
@@ -365,6 +366,8 @@ def main() -> None:
     import sys
 
     args = sys.argv[1:] or ["--help"]
+    if "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())  # as `python -m` does: a module:EnvId of the working directory imports
     try:
         code = app(args, standalone_mode=False)
     except typer.Abort:

@@ -18,7 +18,7 @@ from opcost_gym import CategoricalTicks, OpCostWrapper, Pathway
 from opcost_gym.envs.minigrid import (FastAgentView, FastDynamicObstaclesEnv, FastMultiRoomEnv, MiniGridAdapter,
                                      ProgressReward, agent_view)
 from opcost_gym.envs.vizdoom import DownscaleScreen, ScaleGameVariables
-from opcost_gym.experiment.traces import monsters_on_screen
+from opcost_gym.envs.vizdoom import monsters_on_screen
 from tests.envs import SPACE_CASES, SpaceEnv
 
 REGISTERED_IDS = sorted(
@@ -314,7 +314,7 @@ def test_scale_game_variables_divides_by_the_full_values_and_checks_them():
             ScaleGameVariables(inner, full)
 
 
-SHORT_EPISODES = {env_id: ({"max_steps": 10} if "MiniGrid" in env_id else {}) for env_id in REGISTERED_IDS}
+SHORT_EPISODES = {env_id: ({"max_steps": 10} if "MiniGrid" in env_id or "ALE" in env_id else {}) for env_id in REGISTERED_IDS}
 
 
 def first_episode_end(vec, steps: int = 300):

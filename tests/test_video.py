@@ -9,8 +9,9 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from opcost_gym.envs import family_of
 from opcost_gym.experiment import RunFolder, read_traces
-from opcost_gym.experiment.video import (BORDER, OBSERVED_COLOUR, PREDICTED_COLOUR, decision_frame, scene_and_view,
+from opcost_gym.experiment.video import (BORDER, OBSERVED_COLOUR, PREDICTED_COLOUR, decision_frame,
                                          write_video)
 from tests.test_cli import ENV, TINY, invoke
 
@@ -87,7 +88,7 @@ def test_eval_video_bad_input(run):
 def test_a_frame_shows_the_scene_the_view_and_the_strip_of_decisions():
     env = gym.make(ENV, render_mode="rgb_array")
     env.reset(seed=0)
-    scene, view = scene_and_view(env)
+    scene, view = family_of(env).draw(env)
     assert scene.shape == (256, 256, 3) and view.shape == (224, 224, 3)
     observed, predicted = decision_frame(scene, view, [True]), decision_frame(scene, view, [True, False])
     assert observed.shape == predicted.shape == (288, 496, 3)
@@ -99,6 +100,6 @@ def test_a_frame_shows_the_scene_the_view_and_the_strip_of_decisions():
 def test_vizdoom_frames_show_the_screen():
     env = gym.make("OpCost-Vizdoom-DefendCenter-v0", render_mode="rgb_array")
     env.reset(seed=0)
-    scene, view = scene_and_view(env)
+    scene, view = family_of(env).draw(env)
     env.close()
     assert view is None and scene.ndim == 3 and scene.shape[2] == 3

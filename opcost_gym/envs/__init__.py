@@ -5,10 +5,12 @@ from __future__ import annotations
 import inspect
 
 import gymnasium as gym
+import numpy as np
 
+from opcost_gym.envs.family import family_of
 from opcost_gym.wrappers import OpCostWrapper
 
-__all__ = ["register_envs", "make", "check_counts", "OPCOST_IDS"]
+__all__ = ["register_envs", "make", "check_counts", "block_mean", "family_of", "OPCOST_IDS"]
 
 _WRAPPER_KWARGS = tuple(name for name in inspect.signature(OpCostWrapper).parameters if name != "env")
 
@@ -19,6 +21,8 @@ OPCOST_IDS = (
     "OpCost-MiniGrid-MultiRoom-N6-v0",
     "OpCost-Vizdoom-DefendCenter-v0",
     "OpCost-Vizdoom-DefendCenter-v1",
+    "OpCost-ALE-Breakout-v5",
+    "OpCost-ALE-Pong-v5",
 )
 
 
@@ -28,6 +32,26 @@ def check_counts(**counts: tuple[object, int]) -> None:
     for name, (value, least) in counts.items():
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise ValueError(f"{name} must be an integer >= {least}, actual value: {value!r}")
+
+
+def block_mean(screen: np.ndarray, factor: int, grey: bool) -> np.ndarray:
+    """The floor of the mean of each ``factor`` x ``factor`` block of ``screen`` (height, width,
+    channels; uint8), over its channels too with ``grey``: integer sums of whole rows, then strided
+    slices (``benchmarks/pixel_pipeline.py``: 4.6x the former per-offset sums on a grey screen)."""
+    h, w, c = screen.shape
+    f = factor
+    count = f * f * (c if grey else 1)
+    dtype = np.uint16 if count * 255 <= np.iinfo(np.uint16).max else np.uint32
+    pixels = screen.astype(dtype).reshape(h // f, f, w * c)
+    rows = pixels[:, 0]
+    for i in range(1, f):
+        rows = rows + pixels[:, i]
+    parts = rows.reshape(h // f, w // f, f * c).transpose(0, 2, 1)  # a block's columns and channels in axis 1
+    if grey:
+        total = sum(parts[:, j] for j in range(1, f * c)) + parts[:, 0]
+        return (total // count).astype(np.uint8)[..., None]
+    total = sum(parts[:, j * c:(j + 1) * c] for j in range(1, f)) + parts[:, :c]
+    return np.ascontiguousarray((total // count).astype(np.uint8).transpose(0, 2, 1))
 
 
 def register_envs() -> None:
@@ -64,14 +88,17 @@ def register_envs() -> None:
         entry_point="opcost_gym.envs.vizdoom:defend_center",
         kwargs={"frame_skip": 4, "scale_game_variables": True},
     )
+    # ---------------- Atari (ale-py) ----------------
+    for game in ("Breakout", "Pong"):
+        gym.register(id=f"OpCost-ALE-{game}-v5", entry_point="opcost_gym.envs.atari:atari", kwargs={"game": game})
 
 
 def make(env_id: str, **kwargs) -> gym.Env:
     """Makes ``env_id`` as a cost-augmented env.
 
     A registered ``OpCost-*`` id is made as it is. Any other id is made with the keywords that are
-    not the wrapper's, then wrapped in ``OpCostWrapper`` with the rest; a MiniGrid env first gets
-    ``MiniGridAdapter`` (no mission text, ``is_success`` at episode end).
+    not the wrapper's, then wrapped in ``OpCostWrapper`` with the rest, over what its family adapts
+    (``MiniGridAdapter`` for a MiniGrid id: no mission text, ``is_success`` at episode end).
 
     Example:
         >>> import opcost_gym
@@ -83,8 +110,4 @@ def make(env_id: str, **kwargs) -> gym.Env:
         return gym.make(env_id, **kwargs)
     wrapper_kwargs = {key: kwargs.pop(key) for key in _WRAPPER_KWARGS if key in kwargs}
     env = gym.make(env_id, **kwargs)
-    if type(env.unwrapped).__module__.startswith("minigrid."):
-        from opcost_gym.envs.minigrid import MiniGridAdapter
-
-        env = MiniGridAdapter(env)
-    return OpCostWrapper(env, **wrapper_kwargs)
+    return OpCostWrapper(family_of(env).adapt(env), **wrapper_kwargs)

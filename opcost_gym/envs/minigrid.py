@@ -7,6 +7,8 @@
 * ``ProgressReward``: adds a reward for every cell the agent gets nearer the goal.
 * ``FastAgentView``: MiniGrid's partial view computed from a table of cells, the same image faster.
 * ``dynamic_obstacles`` and ``multi_room``: the entry points of the registered ``OpCost-MiniGrid-*`` ids.
+* ``FAMILY``: the trace facts (``grid_facts``: position, obstacle and door distances), the video's
+  grid beside the agent's view, and the ``episode_paths`` figure.
 """
 
 from __future__ import annotations
@@ -24,11 +26,12 @@ from minigrid.core.world_object import Wall
 from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 
 from opcost_gym.envs import check_counts
+from opcost_gym.envs.family import EnvFamily
 from opcost_gym.pathways import Pathway, UniformTicks
 from opcost_gym.wrappers import OpCostWrapper
 
 __all__ = ["MiniGridAdapter", "ProgressReward", "FastAgentView", "agent_view", "dynamic_obstacles", "multi_room",
-           "goal_position"]
+           "goal_position", "grid_facts", "obstacle_distance", "door_distance", "at_door", "episode_paths", "FAMILY"]
 
 GRID_ID_BOUNDS = np.array([max(OBJECT_TO_IDX.values()), max(COLOR_TO_IDX.values()), max(STATE_TO_IDX.values())])
 
@@ -278,3 +281,97 @@ def multi_room(
         render_mode=render_mode,
     )
     return OpCostWrapper(MiniGridAdapter(env), delay_action=delay_action, **wrapper_kwargs)
+
+
+# ---------------- the family: trace facts, video, figures ----------------
+
+def obstacle_distance(env: DynamicObstaclesEnv) -> int:
+    """Manhattan distance from the agent to the nearest obstacle of a Dynamic-Obstacles env."""
+    x, y = env.agent_pos
+    positions = (obstacle.cur_pos for obstacle in env.obstacles)
+    return min(abs(int(x) - int(ox)) + abs(int(y) - int(oy)) for ox, oy in positions)
+
+
+def door_distance(env: MultiRoomEnv) -> int:
+    """Manhattan distance from the agent to the nearest door of a MultiRoom env."""
+    grid = env.grid
+    x, y = (int(v) for v in env.agent_pos)
+    doors = [(i % grid.width, i // grid.width) for i, cell in enumerate(grid.grid) if cell is not None and cell.type == "door"]
+    return min(abs(x - dx) + abs(y - dy) for dx, dy in doors)
+
+
+def at_door(env: MultiRoomEnv) -> bool:
+    """Whether the agent of a MultiRoom env stands on or faces a door cell."""
+    here = env.grid.get(*env.agent_pos)
+    ahead = env.grid.get(*env.front_pos)
+    return any(cell is not None and cell.type == "door" for cell in (here, ahead))
+
+
+def grid_facts(env: gym.Env) -> dict[str, Any]:
+    """The agent's ``x``, ``y`` and ``dir``; in Dynamic-Obstacles the ``obstacle_distance``; in
+    MultiRoom whether the agent is ``at_door`` (on or facing one) and the ``door_distance``."""
+    world = env.unwrapped
+    facts: dict[str, Any] = {"x": int(world.agent_pos[0]), "y": int(world.agent_pos[1]), "dir": int(world.agent_dir)}
+    if isinstance(world, DynamicObstaclesEnv):
+        facts["obstacle_distance"] = obstacle_distance(world)
+    if isinstance(world, MultiRoomEnv):
+        facts["at_door"] = int(at_door(world))
+        facts["door_distance"] = door_distance(world)
+    return facts
+
+
+def grid_and_view(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
+    """The whole grid, the agent's view highlighted, beside the agent's rendered point of view."""
+    world = env.unwrapped
+    return world.get_full_render(highlight=True, tile_size=world.tile_size), world.get_pov_render(world.tile_size)
+
+
+def episode_paths(run, path, episodes: int = 8):
+    """The first ``episodes`` evaluation episodes on the rendered grid at their start; each visited
+    cell coloured by the decisions made there: observe, predict, or both."""
+    import matplotlib.pyplot as plt
+
+    from opcost_gym.experiment import RunError, RunFolder, read_traces
+    from opcost_gym.experiment.config import make_env
+    from opcost_gym.experiment.plots import BOTH_COLOUR, OBSERVE_COLOUR, PREDICT_COLOUR, save_figure
+
+    rows = [row for row in read_traces(run) if row.get("x") is not None]
+    if not rows:
+        raise RunError(f"{run}'s traces record no grid positions: run `opcost eval {run}` again")
+    report = RunFolder(run).read_eval()
+    env = make_env(RunFolder(run).read_config(), render_mode="rgb_array")
+    shown = sorted({row["episode"] for row in rows})[:episodes]
+    columns = min(4, len(shown))
+    lines = (len(shown) + columns - 1) // columns
+    fig, axes = plt.subplots(lines, columns, figsize=(4 * columns, 4 * lines), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, episode in zip(axes.flat, shown):
+        env.reset(seed=report["seed"] + episode)
+        frame = env.render()
+        tile = frame.shape[0] // env.unwrapped.height
+        ax.imshow(frame)
+        decisions: dict[tuple[int, int], set[int]] = {}
+        steps = [row for row in rows if row["episode"] == episode]
+        for row in steps:
+            decisions.setdefault((row["x"], row["y"]), set()).add(row["observed"])
+        for (x, y), kinds in decisions.items():
+            colour = BOTH_COLOUR if len(kinds) == 2 else OBSERVE_COLOUR if 1 in kinds else PREDICT_COLOUR
+            ax.add_patch(plt.Rectangle((x * tile, y * tile), tile, tile, color=colour, alpha=0.55))
+        rate = 1 - np.mean([row["observed"] for row in steps])
+        ax.set_title(f"episode {episode}: {len(steps)} steps, predicts {rate:.0%}", fontsize=9)
+    env.close()
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c, alpha=0.55) for c in (OBSERVE_COLOUR, PREDICT_COLOUR, BOTH_COLOUR)]
+    fig.legend(handles, ["observe", "predict", "both"], loc="lower center", ncol=3)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return save_figure(fig, path)
+
+
+FAMILY = EnvFamily(
+    "minigrid",
+    facts=grid_facts,
+    draw=grid_and_view,
+    figure_facts=("obstacle_distance", "door_distance"),
+    figures=(episode_paths,),
+    adapt=MiniGridAdapter,
+)

@@ -4,18 +4,24 @@
   can read it.
 * ``ScaleGameVariables``: divides each game variable by its full value.
 * ``defend_center``: the entry point of ``OpCost-Vizdoom-DefendCenter-v0`` and ``-v1``.
+* ``FAMILY``: the trace facts (``monsters_on_screen``, from the labels buffer evaluation turns on)
+  and the screen a trace keeps.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from opcost_gym.envs import check_counts
+from opcost_gym.envs import block_mean, check_counts
+from opcost_gym.envs.family import EnvFamily
 from opcost_gym.wrappers import OpCostWrapper
 
-__all__ = ["DownscaleScreen", "ScaleGameVariables", "defend_center", "DEFEND_CENTER_FULL"]
+__all__ = ["DownscaleScreen", "ScaleGameVariables", "defend_center", "monsters_on_screen", "screen_facts", "FAMILY",
+           "DEFEND_CENTER_FULL"]
 
 DEFEND_CENTER_FULL = (26.0, 100.0)  # defend_the_center's starting ammo and health
 
@@ -43,28 +49,8 @@ class DownscaleScreen(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         )
 
     def observation(self, observation):
-        self.last_screen = _block_mean(observation["screen"], self.factor, self.grey)
+        self.last_screen = block_mean(observation["screen"], self.factor, self.grey)
         return {**observation, "screen": self.last_screen.copy()}
-
-
-def _block_mean(screen: np.ndarray, factor: int, grey: bool) -> np.ndarray:
-    """The floor of the mean of each ``factor`` x ``factor`` block of ``screen`` (height, width,
-    channels; uint8), over its channels too with ``grey``: integer sums of whole rows, then strided
-    slices (``benchmarks/pixel_pipeline.py``: 4.6x the former per-offset sums on a grey screen)."""
-    h, w, c = screen.shape
-    f = factor
-    count = f * f * (c if grey else 1)
-    dtype = np.uint16 if count * 255 <= np.iinfo(np.uint16).max else np.uint32
-    pixels = screen.astype(dtype).reshape(h // f, f, w * c)
-    rows = pixels[:, 0]
-    for i in range(1, f):
-        rows = rows + pixels[:, i]
-    parts = rows.reshape(h // f, w // f, f * c).transpose(0, 2, 1)  # a block's columns and channels in axis 1
-    if grey:
-        total = sum(parts[:, j] for j in range(1, f * c)) + parts[:, 0]
-        return (total // count).astype(np.uint8)[..., None]
-    total = sum(parts[:, j * c:(j + 1) * c] for j in range(1, f)) + parts[:, :c]
-    return np.ascontiguousarray((total // count).astype(np.uint8).transpose(0, 2, 1))
 
 
 class ScaleGameVariables(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -116,3 +102,40 @@ def defend_center(frame_skip: int = 4, render_mode: str | None = None, scale_gam
     if scale_game_variables:
         env = ScaleGameVariables(env, DEFEND_CENTER_FULL)
     return OpCostWrapper(env, **wrapper_kwargs)
+
+
+# ---------------- the family: trace facts and frames ----------------
+
+PLAYER = "DoomPlayer"  # ViZDoom labels the player's own sprite too
+
+
+def monsters_on_screen(env) -> dict[str, Any]:
+    """From a ViZDoom env's labels buffer: ``monsters_in_view``, the number of labelled objects on
+    screen but the player; ``monster_distance``, the nearest one's distance from the player in map
+    units; ``monster_height``, the tallest one's height on screen in pixels (``None`` for both where
+    none is in view, or the episode is over)."""
+    import vizdoom as vzd
+
+    state = env.state
+    monsters = [] if state is None else [label for label in state.labels if label.object_name != PLAYER]
+    if not monsters:
+        return {"monsters_in_view": 0, "monster_distance": None, "monster_height": None}
+    x, y = (env.game.get_game_variable(v) for v in (vzd.GameVariable.POSITION_X, vzd.GameVariable.POSITION_Y))
+    distance = min(((m.object_position_x - x) ** 2 + (m.object_position_y - y) ** 2) ** 0.5 for m in monsters)
+    return {"monsters_in_view": len(monsters), "monster_distance": round(distance, 1),
+            "monster_height": max(m.height for m in monsters)}
+
+
+def screen_facts(env: gym.Env) -> dict[str, Any]:
+    """``monsters_on_screen`` where the game fills its labels buffer (``labels=True``), else none."""
+    world = env.unwrapped
+    return monsters_on_screen(world) if world.game.is_labels_buffer_enabled() else {}
+
+
+FAMILY = EnvFamily(
+    "vizdoom",
+    facts=screen_facts,
+    trace_kwargs={"labels": True},
+    screen=lambda env: env.get_wrapper_attr("last_screen"),
+    figure_facts=("monsters_in_view",),
+)

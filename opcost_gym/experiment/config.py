@@ -22,6 +22,7 @@ from typing import Any
 import gymnasium as gym
 
 import opcost_gym
+from opcost_gym.envs.family import importable_id, spec_of
 from opcost_gym.pathways import COST_FORMS
 from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS
 from opcost_gym.sb3.policy import UPDATE_RULES
@@ -34,7 +35,7 @@ __all__ = ["TrainConfig", "make_env", "check_envs", "field_help", "package_versi
 ALGOS = ("opcost-ppo", "recurrent-ppo")
 RUN_SET_ENV_KEYS = ("lam", "k", "asynchronous", "cost_form")  # the wrapper's, set by the run's own fields
 GATES = ("learned", "foreseen")
-_PACKAGES = ("opcost_gym", "gymnasium", "minigrid", "vizdoom", "stable_baselines3", "sb3_contrib", "torch", "numpy")
+_PACKAGES = ("opcost_gym", "gymnasium", "minigrid", "vizdoom", "ale_py", "stable_baselines3", "sb3_contrib", "torch", "numpy")
 
 
 @dataclass
@@ -42,7 +43,9 @@ class TrainConfig:
     """Every setting of a training run."""
 
     env_id: str
-    """A registered Gymnasium id; non-OpCost ids are wrapped by ``opcost_gym.make``."""
+    """A registered Gymnasium id, or Gymnasium's ``module:EnvId`` for an id a module of your own
+    registers (an id registered by such a module is saved that way); non-OpCost ids are wrapped by
+    ``opcost_gym.make``."""
     algo: str = "opcost-ppo"
     """``opcost-ppo`` (two reward streams) or ``recurrent-ppo`` (stock, one scalar reward)."""
     steps: int = 100_000
@@ -144,10 +147,8 @@ class TrainConfig:
     the rate holds by construction."""
 
     def __post_init__(self):
-        if self.env_id not in gym.registry:
-            _register_optional_ids()
-        if self.env_id not in gym.registry:
-            raise ValueError(f"unknown env id {self.env_id!r}; the OpCost ids are {_opcost_ids()}")
+        _check_env_id(self.env_id)
+        self.env_id = importable_id(self.env_id)
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, actual value: {self.algo!r}")
         tunes_lam = self.gate == "learned" and any(getattr(self, name) is not None for name in CONSTRAINTS)
@@ -246,8 +247,13 @@ def _opcost_ids() -> list[str]:
     return sorted(i for i, spec in gym.registry.items() if str(spec.entry_point).startswith("opcost_gym"))
 
 
-def _register_optional_ids() -> None:
-    import minigrid  # noqa: F401  (registers the MiniGrid ids)
+def _check_env_id(env_id: str) -> None:
+    """``ValueError`` unless ``env_id`` is registered (``envs.family.spec_of``)."""
+    try:
+        spec_of(env_id)
+    except (gym.error.Error, ModuleNotFoundError) as error:
+        hint = "" if ":" in env_id else "; a module that registers an id of your own: module:EnvId"
+        raise ValueError(f"unknown env id {env_id!r} ({error}); the OpCost ids are {_opcost_ids()}{hint}") from None
 
 
 def check_envs(config: TrainConfig) -> None:

@@ -5,7 +5,7 @@
 * ``episode_steps``: plays one episode of a model, step by step.
 * ``summarize``: per-episode rows to the ``eval.json`` summary (means with 95% intervals).
 * ``read_traces``, ``write_traces`` and ``prediction_rate_by``: a run's trace rows, and their prediction rate grouped by
-  a fact (``traces.env_facts`` says what a row records about the env).
+  a fact (the env's family, ``opcost_gym.envs.family``, says what a row records about the env).
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from typing import Any, Callable, Iterator
 import gymnasium as gym
 import numpy as np
 
+from opcost_gym.envs import family_of
 from opcost_gym.experiment.config import make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
-from opcost_gym.experiment.traces import env_facts, trace_env_kwargs
 from opcost_gym.experiment.training import load_model
-from opcost_gym.experiment.video import decision_frame, scene_and_view, write_video
+from opcost_gym.experiment.video import decision_frame, write_video
 from opcost_gym.wrappers import EPISODE_KEY, OBSERVED_KEY, OP_KEY, REWARD_EXT_KEY, REWARD_OPS_KEY
 
 __all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "write_traces", "prediction_rate_by", "FRAME_EVERY",
@@ -74,12 +74,13 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
 
 def episode_steps(model, env: gym.Env, seed: int, deterministic: bool = True) -> Iterator[tuple[dict, Any, dict]]:
     """Plays one episode of a recurrent SB3 ``model`` on ``env`` reset with ``seed``, yielding for each
-    step the ``env_facts`` before it, the action and the step's info."""
+    step the facts of its env family before it, the action and the step's info."""
+    facts_of = family_of(env).facts
     obs, _ = env.reset(seed=seed)
     state, start, done = None, np.ones(1, dtype=bool), False
     while not done:
         action, state = model.predict(obs, state, start, deterministic=deterministic)
-        facts = env_facts(env)
+        facts = facts_of(env)
         obs, _, terminated, truncated, info = env.step(action)
         start, done = np.zeros(1, dtype=bool), terminated or truncated
         yield facts, action, info
@@ -88,8 +89,8 @@ def episode_steps(model, env: gym.Env, seed: int, deterministic: bool = True) ->
 def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministic: bool = False, video: int = 0,
              video_format: str = "mp4") -> dict[str, Any]:
     """Plays ``episodes`` episodes of the run's model (episode ``i`` reset with ``seed + i``) and writes
-    ``eval.json``, ``traces.csv`` (one row per step: ``traces`` says what it holds), for pixel envs
-    ``frames.npz`` and, with
+    ``eval.json``, ``traces.csv`` (one row per step, with the facts of the env's family), where the
+    family keeps a screen ``frames.npz`` and, with
     ``video``, the first ``video`` episodes as ``episodes.mp4`` (``video_format="gif"``, or without
     ffmpeg: ``episodes.gif``), a frame per step (``opcost_gym.experiment.video``).
 
@@ -104,9 +105,9 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
     config = run.read_config()
     model = load_model(run)
     model.set_random_seed(seed)
-    env = make_env(config, **trace_env_kwargs(config.env_id), **({"render_mode": "rgb_array"} if video else {}))
+    family = family_of(config.env_id)
+    env = make_env(config, **family.trace_kwargs, **({"render_mode": "rgb_array"} if video else {}))
     pathway_names = [p.name for p in env.get_wrapper_attr("pathways")]
-    has_screen = "screen" in env.observation_space.spaces
     rows: list[dict[str, Any]] = []
     frames, frame_observed, frame_rows = [], [], []
     video_frames: list[np.ndarray] = []
@@ -116,17 +117,17 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
         for step, (facts, action, info) in enumerate(episode_steps(model, env, seed + episode, deterministic)):
             if episode < video:
                 decisions.append(bool(info[OBSERVED_KEY]))
-                video_frames.append(decision_frame(*scene_and_view(env), decisions))
+                video_frames.append(decision_frame(*family.draw(env), decisions))
             return_ext += info[REWARD_EXT_KEY]
-            next_facts = {f"next_{key}": value for key, value in env_facts(env).items()}
+            next_facts = {f"next_{key}": value for key, value in family.facts(env).items()}
             rows.append({
                 "episode": episode, "step": step, **facts,
                 "op": info[OP_KEY], "pathway": pathway_names[info[OP_KEY]], "observed": int(info[OBSERVED_KEY]),
                 "action": int(np.asarray(action)[1]), "reward_ext": info[REWARD_EXT_KEY], "reward_ops": info[REWARD_OPS_KEY],
                 **next_facts,
             })
-            if has_screen and step % FRAME_EVERY == 0:
-                frames.append(env.get_wrapper_attr("last_screen"))
+            if family.screen is not None and step % FRAME_EVERY == 0:
+                frames.append(family.screen(env))
                 frame_observed.append(int(info[OBSERVED_KEY]))
                 frame_rows.append(len(rows) - 1)
         summary = info[EPISODE_KEY]

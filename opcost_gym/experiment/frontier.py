@@ -22,9 +22,9 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
+from opcost_gym.envs import family_of
 from opcost_gym.experiment.config import make_env
 from opcost_gym.experiment.evaluation import EVAL_SEED, summarize, write_traces
-from opcost_gym.experiment.traces import env_facts, trace_env_kwargs
 from opcost_gym.experiment.plots import frontier
 from opcost_gym.experiment.run_folder import RunError, RunFolder, write_atomic
 from opcost_gym.experiment.seeds import over_seeds
@@ -46,23 +46,24 @@ def energy_per_success(report: dict[str, Any]) -> float | None:
 
 
 class _StepFacts(gym.Wrapper):
-    """Records ``traces.env_facts`` before and after each step, for the cell's traces."""
+    """Records the facts of the env's family before and after each step, for the cell's traces."""
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
+        self.facts = family_of(env).facts
         self.rows: list[dict[str, Any]] = []
 
     def step(self, action):
-        before = env_facts(self.env)
+        before = self.facts(self.env)
         result = self.env.step(action)
-        self.rows.append({**before, **{f"next_{key}": value for key, value in env_facts(self.env).items()}})
+        self.rows.append({**before, **{f"next_{key}": value for key, value in self.facts(self.env).items()}})
         return result
 
 
 def _env_of(run: RunFolder) -> gym.Env:
     """One env of the run, without the ``RandomGate`` of a coin-trained run: the gate played chooses."""
     config = run.read_config()
-    return make_env(config, random_gate=False, **trace_env_kwargs(config.env_id))
+    return make_env(config, random_gate=False, **family_of(config.env_id).trace_kwargs)
 
 
 def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int):

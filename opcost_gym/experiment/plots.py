@@ -2,11 +2,11 @@
 
 * ``learning_curves``: extrinsic return, success and prediction rate and ``lam`` over training, a
   line per run coloured by ``lam`` (paper 3.3, 3.5, 3.7).
-* ``obstacle_distance``: distance to the nearest obstacle when observing vs predicting, and the
-  prediction rate by distance (3.2).
-* ``episode_paths``: episode paths on the rendered grid, cells coloured observe / predict / both (3.6).
-* ``mean_frames``: the mean ViZDoom frame when observing vs predicting (3.8).
-* ``plot_runs``: every figure that the given runs have data for.
+* ``prediction_rate_by_fact``: a trace fact (the distance to the nearest obstacle, the monsters in
+  view) when observing vs predicting, and the prediction rate by its value (3.2).
+* ``mean_frames``: the mean screen when observing vs predicting, where the env's family keeps one (3.8).
+* ``plot_runs``: every figure that the given runs have data for, with their env family's own
+  (``EnvFamily.figure_facts`` and ``figures``: the episode paths on a grid, 3.6).
 * ``frontier`` and ``performance_profile``: methods compared over seeds, from each seed's
   ``eval.json``: the trade-off each method's settings reach, and the distribution of seeds' scores.
 """
@@ -14,7 +14,7 @@
 from __future__ import annotations
 
 import csv
-from collections import defaultdict
+import functools
 from pathlib import Path
 
 import matplotlib
@@ -24,14 +24,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from opcost_gym.experiment.config import make_env  # noqa: E402
+from opcost_gym.envs import family_of  # noqa: E402
 from opcost_gym.experiment.evaluation import prediction_rate_by, read_traces  # noqa: E402
 from opcost_gym.experiment.run_folder import RunError, RunFolder  # noqa: E402
 from opcost_gym.experiment.seeds import BOOTSTRAP_REPS, over_seeds, seeded_bootstrap  # noqa: E402
 from opcost_gym.sb3.callbacks import CONSTRAINTS  # noqa: E402
 
-__all__ = ["learning_curves", "obstacle_distance", "episode_paths", "mean_frames", "plot_runs", "frontier",
-           "frontier_points", "performance_profile", "DPI"]
+__all__ = ["learning_curves", "prediction_rate_by_fact", "mean_frames", "plot_runs", "frontier",
+           "frontier_points", "performance_profile", "save_figure", "DPI", "OBSERVE_COLOUR", "PREDICT_COLOUR",
+           "BOTH_COLOUR"]
 
 DPI = 100
 OBSERVE_COLOUR, PREDICT_COLOUR, BOTH_COLOUR = "#d62728", "#1f77b4", "#e377c2"
@@ -48,7 +49,7 @@ def _progress_rows(run: Path) -> list[dict[str, float]]:
     return sorted(rows, key=lambda row: row["time/total_timesteps"])
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
@@ -94,77 +95,41 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
     axes[2].set_ylim(0, 1)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def obstacle_distance(run: Path, path: Path) -> Path:
-    """Histogram of the distance to the nearest obstacle in the state each step observed or predicted
-    (the state after it), and the prediction rate at each distance (with the number of steps there)."""
-    rows = [row for row in read_traces(run) if row.get("obstacle_distance") is not None]
+def prediction_rate_by_fact(run: Path, path: Path, fact: str) -> Path:
+    """Histogram of a trace ``fact`` (e.g. ``obstacle_distance``) in the state each step observed or
+    predicted (the state after it), and the prediction rate at each value (with the number of steps
+    there)."""
+    rows = [row for row in read_traces(run) if row.get(f"next_{fact}") is not None]
     if not rows:
-        raise RunError(f"{run}'s traces record no obstacle distance: it is not a Dynamic-Obstacles run")
-    if "next_obstacle_distance" not in rows[0]:
-        raise RunError(f"{run}'s traces predate the state after each step: run `opcost eval {run}` again")
-    distance = np.array([row["next_obstacle_distance"] for row in rows])
+        raise RunError(f"{run}'s traces record no {fact}: run `opcost eval {run}` again")
+    value = np.array([row[f"next_{fact}"] for row in rows])
     observed = np.array([row["observed"] for row in rows], dtype=bool)
-    bins = np.arange(distance.min(), distance.max() + 2) - 0.5
+    bins = np.arange(value.min(), value.max() + 2) - 0.5
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
-    top.hist([distance[observed], distance[~observed]], bins=bins, color=[OBSERVE_COLOUR, PREDICT_COLOUR],
+    top.hist([value[observed], value[~observed]], bins=bins, color=[OBSERVE_COLOUR, PREDICT_COLOUR],
              label=["observe", "predict"])
     top.set_ylabel("steps")
     top.legend()
-    by_distance = prediction_rate_by(rows, lambda row: row["next_obstacle_distance"])
-    bottom.bar(list(by_distance), [g["prediction_rate"] for g in by_distance.values()], color=PREDICT_COLOUR)
-    for d, g in by_distance.items():
-        bottom.text(d, g["prediction_rate"] + 0.02, str(g["steps"]), ha="center", fontsize=8)
+    by_value = prediction_rate_by(rows, lambda row: row[f"next_{fact}"])
+    bottom.bar(list(by_value), [g["prediction_rate"] for g in by_value.values()], color=PREDICT_COLOUR)
+    for v, g in by_value.items():
+        bottom.text(v, g["prediction_rate"] + 0.02, str(g["steps"]), ha="center", fontsize=8)
     bottom.set_ylim(0, 1.1)
     bottom.set_ylabel("prediction rate")
-    bottom.set_title("prediction rate by distance (above each bar: steps at that distance)", fontsize=9)
-    bottom.set_xlabel("distance to the nearest obstacle in the state observed or predicted (cells)")
+    bottom.set_title(f"prediction rate by {fact} (above each bar: steps there)", fontsize=9)
+    bottom.set_xlabel(f"{fact.replace('_', ' ')} in the state observed or predicted")
     fig.tight_layout()
-    return _save(fig, path)
-
-
-def episode_paths(run: Path, path: Path, episodes: int = 8) -> Path:
-    """The first ``episodes`` evaluation episodes on the rendered grid at their start; each visited
-    cell coloured by the decisions made there: observe, predict, or both."""
-    rows = [row for row in read_traces(run) if row.get("x") is not None]
-    if not rows:
-        raise RunError(f"{run}'s traces record no grid positions: it is not a MiniGrid run")
-    report = RunFolder(run).read_eval()
-    config = RunFolder(run).read_config()
-    env = make_env(config, render_mode="rgb_array")
-    shown = sorted({row["episode"] for row in rows})[:episodes]
-    columns = min(4, len(shown))
-    fig, axes = plt.subplots((len(shown) + columns - 1) // columns, columns, figsize=(4 * columns, 4 * ((len(shown) + columns - 1) // columns)), squeeze=False)
-    for ax in axes.flat:
-        ax.axis("off")
-    for ax, episode in zip(axes.flat, shown):
-        env.reset(seed=report["seed"] + episode)
-        frame = env.render()
-        tile = frame.shape[0] // env.unwrapped.height
-        ax.imshow(frame)
-        decisions: dict[tuple[int, int], set[int]] = defaultdict(set)
-        steps = [row for row in rows if row["episode"] == episode]
-        for row in steps:
-            decisions[(row["x"], row["y"])].add(row["observed"])
-        for (x, y), kinds in decisions.items():
-            colour = BOTH_COLOUR if len(kinds) == 2 else OBSERVE_COLOUR if 1 in kinds else PREDICT_COLOUR
-            ax.add_patch(plt.Rectangle((x * tile, y * tile), tile, tile, color=colour, alpha=0.55))
-        rate = 1 - np.mean([row["observed"] for row in steps])
-        ax.set_title(f"episode {episode}: {len(steps)} steps, predicts {rate:.0%}", fontsize=9)
-    env.close()
-    handles = [plt.Rectangle((0, 0), 1, 1, color=c, alpha=0.55) for c in (OBSERVE_COLOUR, PREDICT_COLOUR, BOTH_COLOUR)]
-    fig.legend(handles, ["observe", "predict", "both"], loc="lower center", ncol=3)
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def mean_frames(run: Path, path: Path) -> Path:
     """The mean screen over steps that observed, beside the mean over steps that predicted."""
     frames_path = RunFolder(run).frames_file
     if not frames_path.is_file():
-        raise RunError(f"{run} has no {frames_path.name}: it is not a pixel run, or has not been evaluated")
+        raise RunError(f"{run} has no {frames_path.name}: its env keeps no screen, or it has not been evaluated")
     data = np.load(frames_path)
     frames, observed = data["frames"].astype(float), data["observed"].astype(bool)
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.5))
@@ -174,7 +139,7 @@ def mean_frames(run: Path, path: Path) -> Path:
             ax.imshow(frames[mask].mean(axis=0).astype(np.uint8))
         ax.set_title(f"{title}: mean of {int(mask.sum())} frames")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_runs(runs: list[Path], out: Path) -> tuple[list[Path], list[str]]:
@@ -189,10 +154,13 @@ def plot_runs(runs: list[Path], out: Path) -> tuple[list[Path], list[str]]:
         if not RunFolder(run).eval_file.is_file():
             notes.append(f"{run} has no eval.json: run `opcost eval {run}` for its trace figures")
             continue
-        for figure in (obstacle_distance, episode_paths, mean_frames):
+        family = family_of(RunFolder(run).read_config().env_id)
+        figures = [(fact, functools.partial(prediction_rate_by_fact, fact=fact)) for fact in family.figure_facts]
+        figures += [(figure.__name__, figure) for figure in (*family.figures, mean_frames)]
+        for name, figure in figures:
             try:
-                written.append(figure(run, out / f"{run.name}_{figure.__name__}.png"))
-            except RunError:  # the figure is for another kind of env
+                written.append(figure(run, out / f"{run.name}_{name}.png"))
+            except RunError:  # the run's traces lack this figure's data
                 continue
     return written, notes
 
@@ -235,7 +203,7 @@ def frontier(methods: dict[str, list[list[Path]]], path: Path, metric: str = "su
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def performance_profile(methods: dict[str, list[Path]], path: Path, metric: str = "success", title: str = "",
@@ -261,4 +229,4 @@ def performance_profile(methods: dict[str, list[Path]], path: Path, metric: str 
     ax.legend(ax.get_lines(), list(profiles), fontsize=8)  # the lines, drawn in the order of the methods
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -87,12 +87,17 @@ def use_threads(threads: int | None = None) -> int:
 
 def load_model(run: Path | RunFolder, device: str = "cpu"):
     """The trained model of a run: ``model.zip``, or the latest checkpoint of an unfinished run; with
-    its ``gate.pt`` where a ``ForeseenErrorGate`` chooses its pathways."""
+    its ``gate.pt`` where a ``ForeseenErrorGate`` chooses its pathways. The policy is built for the
+    observation space the run's env declares now (a model saved before an env declared its true
+    bounds gets the encoder those bounds choose)."""
     run = run if isinstance(run, RunFolder) else RunFolder(run)
     config = run.read_config()
     path = run.trained_model_file()
+    env = make_env(config)
+    observation_space = env.observation_space
+    env.close()
     try:
-        model = ALGO_CLASSES[config.algo].load(path, device=device)
+        model = ALGO_CLASSES[config.algo].load(path, device=device, custom_objects={"observation_space": observation_space})
         if config.gate == "foreseen":
             model.set_gate(ForeseenErrorGate.load(run.gate_file), model.predicting_pathway)
     except Exception as error:  # a truncated or foreign zip

@@ -1,7 +1,8 @@
 """Episode videos: what the agent saw, and when it looked away.
 
-Each frame is the scene (the whole MiniGrid grid, or the ViZDoom screen) beside, for MiniGrid, the
-view the agent's encoder received (greyed out on predicted steps, when it received nothing), inside
+Each frame is the scene its env family draws (``EnvFamily.draw``: the whole grid, or the screen)
+beside, where the family draws one, the agent's own view (greyed out on predicted steps, when it
+received nothing), inside
 a border green for an observed step and orange for a predicted one, over a strip of the last
 decisions. ``write_video`` encodes MP4 where imageio's ffmpeg plugin is installed, else a GIF.
 """
@@ -10,25 +11,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import gymnasium as gym
 import imageio.v3 as iio
 import numpy as np
 
-__all__ = ["decision_frame", "scene_and_view", "write_video", "VIDEO_FORMATS", "OBSERVED_COLOUR", "PREDICTED_COLOUR"]
+__all__ = ["decision_frame", "write_video", "VIDEO_FORMATS", "OBSERVED_COLOUR", "PREDICTED_COLOUR"]
 
 OBSERVED_COLOUR = np.array([46, 160, 67], np.uint8)
 PREDICTED_COLOUR = np.array([230, 130, 20], np.uint8)
 BORDER = 8
 STRIP = 16
 STRIP_STEPS = 48
-
-
-def scene_and_view(env: gym.Env) -> tuple[np.ndarray, np.ndarray | None]:
-    """The env's rendered scene and, for MiniGrid, the agent's rendered point of view."""
-    world = env.unwrapped
-    if hasattr(world, "get_pov_render"):
-        return world.get_full_render(highlight=True, tile_size=world.tile_size), world.get_pov_render(world.tile_size)
-    return np.asarray(env.render()), None
 
 
 def decision_frame(scene: np.ndarray, view: np.ndarray | None, decisions: list[bool]) -> np.ndarray:

@@ -14,13 +14,12 @@ from collections.abc import Sequence
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.preprocessing import is_image_space_channels_first, preprocess_obs
+from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first, preprocess_obs
 from torch import nn
 
-__all__ = ["PerceptionEncoder", "grid_cnn", "nature_cnn", "small_pixel_cnn", "mlp", "GRID_MAX_SIDE", "NATURE_MIN_SIDE",
+__all__ = ["PerceptionEncoder", "grid_cnn", "nature_cnn", "small_pixel_cnn", "mlp", "NATURE_MIN_SIDE",
            "NATURE_CHANNELS", "PIXEL_DTYPES"]
 
-GRID_MAX_SIDE = 16  # images no larger than this a side are symbolic grids (MiniGrid), not pixels
 NATURE_MIN_SIDE = 36  # the smallest side on which the Nature CNN's three kernels fit
 NATURE_CHANNELS = (32, 64, 64)
 PIXEL_DTYPES = ("float32", "bfloat16")
@@ -38,7 +37,8 @@ def _output_size(net: nn.Module, channels: int, height: int, width: int) -> int:
 
 
 def grid_cnn(channels: int, height: int, width: int) -> tuple[nn.Module, int]:
-    """The MiniGrid encoder: three 2x2 convolutions and a max-pool, on raw object/colour/state ids."""
+    """The encoder of a grid of ids (MiniGrid's objects, colours and states): three 2x2 convolutions
+    and a max-pool, on the raw ids."""
     net = nn.Sequential(
         nn.Conv2d(channels, 16, 2), nn.ReLU(), nn.MaxPool2d(2),
         nn.Conv2d(16, 32, 2), nn.ReLU(),
@@ -103,10 +103,11 @@ class _ImageInput(nn.Module):
 class PerceptionEncoder(nn.Module):
     """``phi``: encodes the perception keys of an observation into a latent of size ``latent_dim``.
 
-    Each key gets an encoder chosen from its space: a 3-D ``Box`` no larger than 16 a side is a
-    MiniGrid grid (``grid_cnn`` on raw ids), a larger one is pixels (``nature_cnn`` on values / 255,
-    or ``small_pixel_cnn`` where a side is under 36), anything else is flattened (Discrete and
-    MultiDiscrete one-hot) through a 64-unit MLP. ``pixel_channels`` sets the Nature CNN's widths;
+    Each key gets an encoder chosen from its declared space: a 3-D ``Box`` of pixels (SB3's
+    ``is_image_space``: uint8 in [0, 255]) goes through ``nature_cnn`` on values / 255, or
+    ``small_pixel_cnn`` where a side is under 36; any other 3-D ``Box`` is a grid of ids (``grid_cnn``
+    on raw values, e.g. MiniGrid's image, declared with its true bounds); anything else is flattened
+    (Discrete and MultiDiscrete one-hot) through a 64-unit MLP. ``pixel_channels`` sets the Nature CNN's widths;
     ``pixel_dtype="bfloat16"`` runs the pixel CNNs in bfloat16 (fast on CPUs with AVX-512 BF16 or AMX,
     slow on others, with a warning; the weights stay float32). The CNNs of one-channel screens run in
     channels-last memory.
@@ -125,7 +126,7 @@ class PerceptionEncoder(nn.Module):
             if isinstance(space, spaces.Box) and len(space.shape) == 3:
                 channels_last = not is_image_space_channels_first(space)
                 height, width, channels = space.shape if channels_last else np.roll(space.shape, -1)
-                pixels = max(height, width) > GRID_MAX_SIDE
+                pixels = is_image_space(space, check_channels=False)
                 if not pixels:
                     cnn, size = grid_cnn(channels, height, width)
                 elif min(height, width) >= NATURE_MIN_SIDE:
