@@ -5,8 +5,8 @@
 # 50k steps, evaluated on 100 episodes; two runs at a time; a finished run is not redone.
 #   bash benchmarks/reproduce/random_gate_seeds.sh
 # ENV_ID, BASES, FORKS (the learned gate's forks, and where these go), TARGETS, SEED_LIST and STEPS
-# pick another env, and EXTRA and EPISODES add flags and set the evaluation episodes, as for
-# objective_seeds.sh.
+# pick another env, and EXTRA, EPISODES, BASE_NAME and PARALLEL add flags, set the evaluation
+# episodes, the base runs' names before the seed and the runs at a time, as for objective_seeds.sh.
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 ENV_ID=${ENV_ID:-OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0}
@@ -17,15 +17,17 @@ SEED_LIST=${SEED_LIST:-"0 1 2 3 4"}
 STEPS=${STEPS:-50000}
 EXTRA=${EXTRA:-}
 EPISODES=${EPISODES:-100}
+BASE_NAME=${BASE_NAME:-lam0_seed}
+PARALLEL=${PARALLEL:-2}
 fork() {
   local target=$1 seed=$2 run="$FORKS/random_gate_target$1/seed$2"
   [ -f "$run/eval.json" ] && return 0
   rm -rf "$run"
   local rate
   rate=$(.venv/bin/python -c "import json; print(round(json.load(open('$FORKS/charge_target$target/seed$seed/eval.json'))['prediction_rate']['mean'], 3))")
-  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/lam0_seed$seed" --seed "$seed" \
+  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/$BASE_NAME$seed" --seed "$seed" \
     --steps "$STEPS" --n-envs 16 --random-gate "$rate" $EXTRA --out "$run" > /dev/null && .venv/bin/opcost eval "$run" --episodes "$EPISODES"
 }
 export -f fork
-export BASES FORKS ENV_ID STEPS EXTRA EPISODES
-for target in $TARGETS; do for seed in $SEED_LIST; do echo "$target $seed"; done; done | xargs -P 2 -L 1 bash -c 'fork $0 $1'
+export BASES BASE_NAME FORKS ENV_ID STEPS EXTRA EPISODES
+for target in $TARGETS; do for seed in $SEED_LIST; do echo "$target $seed"; done; done | xargs -P "$PARALLEL" -L 1 bash -c 'fork $0 $1'
