@@ -5,7 +5,7 @@ PYTHON ?= python3
 BIN := $(VENV)/bin
 TORCH := torch==2.13.0
 
-.PHONY: install demo test test-slow bench mutants clean
+.PHONY: install demo test test-slow bench docs results-archive mutants clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,15 @@ test: install
 test-slow: install
 	$(BIN)/python -m pytest -m slow -n 2
 
+# The docs site, built in strict mode (a broken link or reference fails); the docs extra only here.
+docs: install
+	$(BIN)/python -m pip install --quiet -e ".[docs]"
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
+# The committed results and models, without the code's history.
+results-archive:
+	git archive --format=tar.gz --output results.tar.gz HEAD benchmarks/results
+
 # Mutation testing of the wrapper, the two-stream algorithm, the callbacks and the resume path
 # (pyproject.toml's [tool.mutmut]); about an hour on 2 cores, then the kill rate per module.
 mutants: install
@@ -39,4 +48,4 @@ bench: install
 	$(BIN)/python benchmarks/encoder_savings.py
 
 clean:
-	rm -rf $(VENV) *.egg-info .pytest_cache mutants
+	rm -rf $(VENV) *.egg-info .pytest_cache mutants site results.tar.gz

@@ -1,10 +1,8 @@
-"""A small env of your own, registered on import, for the command line's ``module:EnvId``:
+"""A small env of your own: walk a corridor to its far end, while a gust pushes you back now and then.
 
-    opcost train examples.corridor:Corridor-v0 --steps 20000 --out runs/corridor
-    opcost eval runs/corridor --video 1
+Registered on import, so the command line takes it as Gymnasium's ``module:EnvId``:
 
-The agent walks a corridor to its far end; a gust pushes it back a cell now and then, so a
-prediction of where it stands drifts from the truth unless it observes.
+    opcost train corridor:Corridor-v0 --steps 10000 --out runs/corridor
 """
 
 import gymnasium as gym
@@ -14,8 +12,9 @@ from gymnasium import spaces
 
 class Corridor(gym.Env):
     """Walk right from cell 0 to cell ``length - 1`` (``is_success``) within ``4 * length`` steps.
-    Actions: 0 steps left, 1 steps right. The observation is the agent's cell, one-hot; with
-    probability ``gust`` a step pushes the agent back a cell."""
+    Actions: 0 steps left, 1 steps right. The observation is the agent's cell, one-hot. With
+    probability ``gust`` a step pushes the agent back a cell, so a prediction of where it stands
+    drifts from the truth unless it observes."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 

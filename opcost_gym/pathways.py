@@ -24,7 +24,7 @@ COST_FORMS = ("bonus", "charge", "penalty")
 class UniformTicks:
     """A time cost drawn uniformly from the integers ``low`` to ``high``, both included.
 
-    Example:
+    Examples:
         >>> UniformTicks(1, 3).support
         (1, 2, 3)
     """
@@ -48,7 +48,7 @@ class UniformTicks:
 class CategoricalTicks:
     """A time cost of ``ticks[i]`` with probability ``probs[i]``.
 
-    Example:
+    Examples:
         >>> CategoricalTicks(ticks=(1, 4), probs=(0.75, 0.25)).support
         (1, 4)
     """
@@ -90,7 +90,7 @@ class Pathway:
         energy_cost: Energy the pathway spends, a finite float >= 0.
         observes: Whether the pathway delivers the real observation.
 
-    Example:
+    Examples:
         >>> Pathway("observe", time_cost=3, energy_cost=3.0, observes=True)
         Pathway(name='observe', time_cost=3, energy_cost=3.0, observes=True)
     """

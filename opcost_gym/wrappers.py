@@ -82,7 +82,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         masked_obs: ``"zeros"`` or ``"last"``.
         action_layout: ``"dict"`` or, for a one-dimensional ``Box`` action, ``"box"``.
 
-    Example:
+    Examples:
         >>> import gymnasium as gym
         >>> env = OpCostWrapper(gym.make("CartPole-v1"), k=4, lam=0.5)
         >>> env.action_space
@@ -373,7 +373,7 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     predicting pathway with probability ``predict_probability``, else the first observing one. The
     agent's own gate choice is ignored; its env action is kept. Draws come from ``self.np_random``.
 
-    Example:
+    Examples:
         >>> import gymnasium as gym
         >>> env = RandomGate(OpCostWrapper(gym.make("CartPole-v1")), predict_probability=1.0)
         >>> _ = env.reset(seed=0)

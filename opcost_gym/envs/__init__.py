@@ -7,7 +7,7 @@ import inspect
 import gymnasium as gym
 import numpy as np
 
-from opcost_gym.envs.family import family_of
+from opcost_gym.envs.family import family_of, spec_of
 from opcost_gym.wrappers import OpCostWrapper
 
 __all__ = ["register_envs", "make", "check_counts", "block_mean", "family_of", "OPCOST_IDS"]
@@ -100,7 +100,7 @@ def make(env_id: str, **kwargs) -> gym.Env:
     not the wrapper's, then wrapped in ``OpCostWrapper`` with the rest, over what its family adapts
     (``MiniGridAdapter`` for a MiniGrid id: no mission text, ``is_success`` at episode end).
 
-    Example:
+    Examples:
         >>> import opcost_gym
         >>> env = opcost_gym.make("CartPole-v1", k=3, lam=0.1)
         >>> env.unwrapped.spec.id, env.get_wrapper_attr("lam")
@@ -109,5 +109,6 @@ def make(env_id: str, **kwargs) -> gym.Env:
     if env_id in gym.registry and str(gym.registry[env_id].entry_point).startswith("opcost_gym"):
         return gym.make(env_id, **kwargs)
     wrapper_kwargs = {key: kwargs.pop(key) for key in _WRAPPER_KWARGS if key in kwargs}
+    spec_of(env_id)  # registers a MiniGrid or ALE id not yet imported, as for the command line
     env = gym.make(env_id, **kwargs)
     return OpCostWrapper(family_of(env).adapt(env), **wrapper_kwargs)

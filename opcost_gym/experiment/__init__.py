@@ -4,7 +4,8 @@
 * ``run_folder``: ``RunFolder``, the one module that knows a run folder's files, and ``RunError``.
 * ``training``: ``train`` a run (with a curriculum, checkpoints and exact resume), ``load_model``, ``use_threads``.
 * ``checkpoint``: the checkpoint callback and ``restore``.
-* ``evaluation``: ``evaluate`` a run into ``eval.json`` and traces; ``traces``: what a trace records.
+* ``evaluation``: ``evaluate`` a run into ``eval.json`` and traces (their facts from the env's family,
+  ``opcost_gym.envs.family``).
 * ``plots``: the paper's figures from run folders.
 * ``sweep``: train and evaluate many configs, locally or on Ray, and tabulate them.
 * ``frontier``: the reference gates (``opcost_gym.sb3.gates``) played on runs' models at each rate,

@@ -18,6 +18,7 @@ from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.distributions import MultiCategoricalDistribution
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 from torch.distributions import Categorical
 
@@ -131,7 +132,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self,
         observation_space: spaces.Dict,
         action_space: spaces.MultiDiscrete,
-        lr_schedule,
+        lr_schedule: Schedule,
         hidden_size: int = 128,
         net_arch: list[int] | None = None,
         update_rule: str = "replace",

@@ -269,7 +269,7 @@ class OpCostPPO(RecurrentPPO):
     Other arguments are ``RecurrentPPO``'s; pass ``OpCostMetrics()`` to ``learn`` to log the
     ``opcost/`` metrics, as for any SB3 algorithm.
 
-    Example:
+    Examples:
         >>> import opcost_gym
         >>> from opcost_gym.sb3 import OpCostMetrics, OpCostPolicy, OpCostPPO
         >>> model = OpCostPPO(OpCostPolicy, "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", n_steps=16, batch_size=16)
