@@ -6,11 +6,13 @@ import re
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import SyncVectorEnv
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+import opcost_gym
 from opcost_gym import OpCostWrapper, Pathway
 from tests.envs import SpaceEnv, TickEnv
 
@@ -515,12 +517,55 @@ def test_the_box_layout_needs_a_flat_float_box(inner, message):
         OpCostWrapper(gym.make("Pendulum-v1"), action_layout="flat")
 
 
-@pytest.mark.parametrize("algo", ["PPO", "SAC"])
-def test_stock_sb3_trains_on_a_box_action_in_the_box_layout(algo):
+CONTINUOUS = ["Pendulum-v1", "MountainCarContinuous-v0"]
+
+
+@pytest.mark.parametrize("env_id", CONTINUOUS)
+@pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3"])
+def test_stock_sb3_trains_on_a_box_action_in_the_box_layout(algo, env_id):
     import stable_baselines3
 
-    env = OpCostWrapper(gym.make("Pendulum-v1"), action_layout="box", lam=0.1, cost_form="charge")
+    env = OpCostWrapper(gym.make(env_id), action_layout="box", lam=0.1, cost_form="charge")
+    check_env(env, skip_render_check=True)
     kwargs = dict(n_steps=32, batch_size=32) if algo == "PPO" else dict(learning_starts=16, batch_size=16)
     model = getattr(stable_baselines3, algo)("MultiInputPolicy", env, seed=0, device="cpu", **kwargs)
     model.learn(64)
     assert model.num_timesteps == 64
+
+
+@pytest.mark.parametrize("env_id", CONTINUOUS)
+def test_the_two_stream_agent_trains_a_gaussian_actor_beside_its_categorical_gate(env_id):
+    from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
+
+    env = opcost_gym.make(env_id, action_layout="box", lam=0.1, cost_form="charge")
+    model = OpCostPPO(OpCostPolicy, env, n_steps=64, batch_size=64, hold_gate=False, seed=0, device="cpu")
+    policy = model.policy
+    assert policy.continuous and policy.actor_net[-1].out_features == 1 and policy.gate_net[-1].out_features == 2
+    log_std = policy.log_std.detach().clone()
+    model.learn(512)
+    assert model.num_timesteps == 512 and not th.equal(log_std, policy.log_std.detach())
+    buffer = model.rollout_buffer
+    pathways = buffer.actions[..., 0]
+    assert set(np.unique(pathways)) <= {0.0, 1.0} and 0 < pathways.mean() < 1  # the gate's draws, stored whole
+    hidden = th.zeros(1, 4, policy.hidden_size)
+    obs = policy.obs_to_tensor({key: np.stack([value] * 4) for key, value in env.reset(seed=0)[0].items()})[0]
+    out = policy.evaluate_streams(obs, th.tensor([[0.0, 0.3], [1.0, -0.3], [0.0, 5.0], [1.0, 0.0]]), hidden, th.ones(4))
+    distribution = policy.actor_distribution(policy.unroll(obs, hidden, th.ones(4))[0])
+    expected = th.distributions.Normal(distribution.mean, distribution.stddev).log_prob(th.tensor([[0.3], [-0.3], [5.0], [0.0]]))
+    th.testing.assert_close(out.actor_log_prob, expected.sum(dim=1))  # the action as drawn, outside the box too
+    th.testing.assert_close(out.actor_entropy, distribution.entropy().sum(dim=1))
+    action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
+    assert env.action_space.contains(action.astype(np.float32))
+
+
+def test_reference_gates_play_a_gaussian_actor():
+    from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
+    from opcost_gym.sb3.gates import CoinGate, HindsightGate, fit_foreseen_error, play
+
+    env = opcost_gym.make("Pendulum-v1", action_layout="box", cost_form="charge")
+    model = OpCostPPO(OpCostPolicy, env, n_steps=64, batch_size=64, seed=0, device="cpu")
+    for gate in (CoinGate(0.5), HindsightGate(0.5, "kl")):
+        episodes = play(model, env, gate, episodes=1, seed=0)
+        assert episodes[0]["steps"] == 200 and 0.3 < episodes[0]["prediction_rate"] < 0.7
+    with pytest.raises(ValueError, match="needs discrete env actions"):
+        fit_foreseen_error(model, env, 0.5, episodes=1)

@@ -72,6 +72,15 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
+def _env_action(action) -> int | float | str:
+    """A step's env action for its trace row: the number of a one-dimensional action, else its entries
+    joined by spaces (a float action's rounded to 4 decimals)."""
+    values = np.asarray(action).ravel()[1:]
+    if np.issubdtype(values.dtype, np.floating):
+        values = values.round(4)
+    return values.item() if len(values) == 1 else " ".join(str(v) for v in values.tolist())
+
+
 def episode_steps(model, env: gym.Env, seed: int, deterministic: bool = True) -> Iterator[tuple[dict, Any, dict]]:
     """Plays one episode of a recurrent SB3 ``model`` on ``env`` reset with ``seed``, yielding for each
     step the facts of its env family before it, the action and the step's info."""
@@ -123,7 +132,7 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
             rows.append({
                 "episode": episode, "step": step, **facts,
                 "op": info[OP_KEY], "pathway": pathway_names[info[OP_KEY]], "observed": int(info[OBSERVED_KEY]),
-                "action": int(np.asarray(action)[1]), "reward_ext": info[REWARD_EXT_KEY], "reward_ops": info[REWARD_OPS_KEY],
+                "action": _env_action(action), "reward_ext": info[REWARD_EXT_KEY], "reward_ops": info[REWARD_OPS_KEY],
                 **next_facts,
             })
             if family.screen is not None and step % FRAME_EVERY == 0:

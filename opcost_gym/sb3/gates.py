@@ -132,13 +132,7 @@ def realised_error(policy: OpCostPolicy, encoded: th.Tensor, predicted: th.Tenso
     """Per row, what predicting instead of observing changes: the actor's KL or the latent error."""
     if score == "latent":
         return ((predicted - encoded) ** 2).sum(dim=1)
-    dims = list(policy.action_space.nvec[1:])
-    total = th.zeros(len(encoded))
-    for p_logits, q_logits in zip(th.split(policy.actor_net(encoded), dims, dim=1),
-                                  th.split(policy.actor_net(predicted), dims, dim=1)):
-        log_p, log_q = th.log_softmax(p_logits, dim=1), th.log_softmax(q_logits, dim=1)
-        total += (log_p.exp() * (log_p - log_q)).sum(dim=1)
-    return total
+    return policy.actor_kl(encoded, predicted)
 
 
 class ForeseenError(nn.Module):
@@ -212,7 +206,6 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
     if gate.hindsight and any(p.random_time or p.max_ticks != 1 for p in pathways):
         raise ValueError("a hindsight gate needs synchronous pathways of one tick each: its env observes every step")
     rng = np.random.default_rng(seed)
-    dims = list(policy.action_space.nvec[1:])
     results = []
     with th.inference_mode():
         for episode in range(episodes):
@@ -224,8 +217,7 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
             obs_tensor = policy.obs_to_tensor(obs)[0]
             latent, hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)
             while not done:
-                logits = th.split(policy.actor_net(latent), dims, dim=1)
-                action = np.array([rng.choice(n, p=_probs(l)) for n, l in zip(dims, logits)])
+                action = _sample_action(policy, latent, rng)
                 op = predict if np.all(gate.choose_next(policy, latent, action)) and not gate.hindsight else observe
                 obs, _, terminated, truncated, info = env.step(np.array([op, *action]))
                 done, start = terminated or truncated, th.zeros(1)
@@ -253,6 +245,17 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
     return results
 
 
+def _sample_action(policy: OpCostPolicy, latent: th.Tensor, rng: np.random.Generator) -> np.ndarray:
+    """The actor's env action from ``latent`` (one row), drawn with ``rng``; a Gaussian's clipped to the box."""
+    if policy.continuous:
+        actor = policy.actor_distribution(latent)
+        low, high = policy.action_space.low[1:], policy.action_space.high[1:]
+        return np.clip(rng.normal(actor.mean[0].numpy(), actor.stddev[0].numpy()), low, high).astype(np.float32)
+    dims = list(policy.action_space.nvec[1:])
+    logits = th.split(policy.actor_net(latent), dims, dim=1)
+    return np.array([rng.choice(n, p=_probs(l)) for n, l in zip(dims, logits)])
+
+
 def _probs(logits: th.Tensor) -> np.ndarray:
     probs = th.softmax(logits[0].double(), dim=0).numpy()
     return probs / probs.sum()
@@ -265,6 +268,8 @@ def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, ro
     every step: the first with the latents chosen by a ``HindsightGate`` at ``rate``, each later one by
     the head fitted so far, so that it also learns the states its own choices lead to."""
     policy: OpCostPolicy = model.policy
+    if policy.continuous:
+        raise ValueError("fit_foreseen_error needs discrete env actions (its head reads them one-hot)")
     head = ForeseenError(policy.hidden_size, list(policy.action_space.nvec[1:]))
     optimizer = th.optim.Adam(head.parameters(), lr=3e-3)
     features, targets = [], []

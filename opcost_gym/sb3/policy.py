@@ -15,12 +15,11 @@ import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
-from stable_baselines3.common.distributions import MultiCategoricalDistribution
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
-from torch.distributions import Categorical
+from torch.distributions import Categorical, Normal, kl_divergence
 
 from opcost_gym.sb3.torch_layers import PerceptionEncoder, mlp
 from opcost_gym.wrappers import RESERVED_KEYS, TICKS_KEY
@@ -53,15 +52,40 @@ class StreamOutputs(NamedTuple):
     prediction_loss: th.Tensor
 
 
-class UncheckedMultiCategorical(MultiCategoricalDistribution):
-    """SB3's ``MultiCategoricalDistribution`` with torch's argument checks off in its ``Categorical``s:
-    the same values, and the rollout step's forward pass about 8% faster (measured on ViZDoom). NaN
-    logits still fail, at sampling."""
+class GatedActions:
+    """The distribution of an action, pathway first: the gate's categorical, then the actor's heads,
+    a categorical per env action dimension (sampled in order, as SB3's ``MultiCategoricalDistribution``
+    does) or one diagonal Gaussian over a ``Box`` action. Torch's argument checks are off (the
+    rollout step's forward pass about 8% faster on ViZDoom); NaN logits still fail, at sampling."""
 
-    def proba_distribution(self, action_logits: th.Tensor) -> UncheckedMultiCategorical:
-        self.distribution = [Categorical(logits=split, validate_args=False)
-                             for split in th.split(action_logits, list(self.action_dims), dim=1)]
-        return self
+    def __init__(self, gate: Categorical, actor: list[Categorical] | Normal):
+        self.gate, self.actor = gate, actor
+
+    def get_actions(self, deterministic: bool = False) -> th.Tensor:
+        if isinstance(self.actor, Normal):
+            pathway = self.gate.probs.argmax(dim=1) if deterministic else self.gate.sample()
+            values = self.actor.mean if deterministic else self.actor.sample()
+            return th.cat([pathway.unsqueeze(1).to(values.dtype), values], dim=1)
+        heads = [self.gate, *self.actor]
+        return th.stack([th.argmax(d.probs, dim=1) if deterministic else d.sample() for d in heads], dim=1)
+
+    def head_log_probs(self, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """The gate's and the actor's log-probability of each row of ``actions``."""
+        gate = self.gate.log_prob(actions[:, 0].long())
+        if isinstance(self.actor, Normal):
+            return gate, self.actor.log_prob(actions[:, 1:]).sum(dim=1)
+        heads = th.stack([d.log_prob(a) for d, a in zip(self.actor, th.unbind(actions[:, 1:].long(), dim=1))], dim=1)
+        return gate, heads.sum(dim=1)
+
+    def head_entropies(self) -> tuple[th.Tensor, th.Tensor]:
+        actor = self.actor.entropy() if isinstance(self.actor, Normal) else th.stack([d.entropy() for d in self.actor], 1)
+        return self.gate.entropy(), actor.sum(dim=1)
+
+    def log_prob(self, actions: th.Tensor) -> th.Tensor:
+        return sum(self.head_log_probs(actions))
+
+    def entropy(self) -> th.Tensor:
+        return sum(self.head_entropies())
 
 
 def run_in_segments(cell: nn.GRUCell, inputs: th.Tensor, initial: th.Tensor, starts: th.Tensor) -> th.Tensor:
@@ -148,13 +172,14 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         if missing:
             raise ValueError(f"observation_space must be an OpCostWrapper's Dict with keys {RESERVED_KEYS}, "
                              f"missing: {missing}")
-        if not isinstance(action_space, spaces.MultiDiscrete) or action_space.nvec.ndim != 1:
-            raise ValueError(f"action_space must be an OpCostWrapper's MultiDiscrete (pathway first), "
-                             f"actual value: {action_space}")
+        continuous = isinstance(action_space, spaces.Box) and len(action_space.shape) == 1 and action_space.shape[0] > 1
+        if not (continuous or isinstance(action_space, spaces.MultiDiscrete) and action_space.nvec.ndim == 1):
+            raise ValueError(f"action_space must be an OpCostWrapper's MultiDiscrete, or its Box of "
+                             f"action_layout='box' (pathway first), actual value: {action_space}")
         if update_rule not in UPDATE_RULES:
             raise ValueError(f"update_rule must be one of {UPDATE_RULES}, actual value: {update_rule!r}")
         if use_sde:
-            raise ValueError("use_sde must be False: OpCostPolicy has discrete actions only")
+            raise ValueError("use_sde must be False: OpCostPolicy's Gaussian actor has a state-independent std")
         if not isinstance(prediction_horizon, int) or prediction_horizon < 1:
             raise ValueError(f"prediction_horizon must be an integer >= 1, actual value: {prediction_horizon!r}")
         BasePolicy.__init__(
@@ -177,15 +202,18 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.encoder_class = encoder_class
         self.encoder_kwargs = encoder_kwargs or {}
         self.encoder = encoder_class(observation_space, self.perception_keys, hidden_size, **self.encoder_kwargs)
-        n_pathways = int(action_space.nvec[0])
+        self.continuous = continuous
+        n_pathways = int(action_space.high[0]) if continuous else int(action_space.nvec[0])
+        actor_outputs = action_space.shape[0] - 1 if continuous else int(action_space.nvec[1:].sum())
         fused_input = hidden_size if update_rule == "fused" else 0
         timing_dim = sum(spaces.flatdim(observation_space[key]) for key in self.timing_keys)
         self.predictor = nn.GRUCell(fused_input + timing_dim, hidden_size)
         self.gate_net = mlp(hidden_size, self.net_arch, n_pathways, 0.01)
-        self.actor_net = mlp(hidden_size, self.net_arch, int(action_space.nvec[1:].sum()), 0.01)
+        self.actor_net = mlp(hidden_size, self.net_arch, actor_outputs, 0.01)  # logits, or the Gaussian's means
+        if continuous:
+            self.log_std = nn.Parameter(th.zeros(actor_outputs))
         self.value_net = mlp(hidden_size, self.net_arch, 1, 1.0)
         self.ext_value_net = mlp(hidden_size, self.net_arch, 1, 1.0)
-        self.action_dist = UncheckedMultiCategorical(list(action_space.nvec))
         self.reset_counters()
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
@@ -309,9 +337,29 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             head.bias.fill_(math.log(others))
             head.bias[pathway] = math.log(probability)
 
-    def _distribution(self, latent: th.Tensor) -> MultiCategoricalDistribution:
-        logits = th.cat([self.gate_net(latent), self.actor_net(latent)], dim=1)
-        return self.action_dist.proba_distribution(action_logits=logits)
+    def _distribution(self, latent: th.Tensor) -> GatedActions:
+        gate = Categorical(logits=self.gate_net(latent), validate_args=False)
+        return GatedActions(gate, self.actor_distribution(latent))
+
+    def actor_distribution(self, latent: th.Tensor) -> list[Categorical] | Normal:
+        """The actor's heads from ``latent``: a categorical per env action dimension, or a diagonal Gaussian."""
+        out = self.actor_net(latent)
+        if self.continuous:
+            return Normal(out, self.log_std.exp().expand_as(out), validate_args=False)
+        return [Categorical(logits=split, validate_args=False)
+                for split in th.split(out, [int(n) for n in self.action_space.nvec[1:]], dim=1)]
+
+    def actor_kl(self, latent: th.Tensor, other: th.Tensor) -> th.Tensor:
+        """Per row, the KL of the actor's distribution from ``other`` against its distribution from ``latent``."""
+        if self.continuous:
+            return kl_divergence(self.actor_distribution(latent), self.actor_distribution(other)).sum(dim=1)
+        dims = [int(n) for n in self.action_space.nvec[1:]]
+        total = th.zeros(len(latent))
+        for p_logits, q_logits in zip(th.split(self.actor_net(latent), dims, dim=1),
+                                      th.split(self.actor_net(other), dims, dim=1)):
+            log_p, log_q = th.log_softmax(p_logits, dim=1), th.log_softmax(q_logits, dim=1)
+            total += (log_p.exp() * (log_p - log_q)).sum(dim=1)
+        return total
 
     @staticmethod
     def _states(hidden: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -357,7 +405,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             actions[:, 0] = held_pathway
         elif gate is not None:
             actions[:, 0] = gate(latent, actions[:, 1:])
-        gate_log_prob, actor_log_prob = self._split_log_prob(distribution, actions)
+        gate_log_prob, actor_log_prob = distribution.head_log_probs(actions)
         return RolloutStep(
             actions=actions,
             gate_values=self.value_net(latent).flatten(),
@@ -372,21 +420,14 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         latent-prediction loss."""
         latent, _, prediction_loss = self.unroll(obs, hidden, episode_starts)
         distribution = self._distribution(latent)
-        gate_log_prob, actor_log_prob = self._split_log_prob(distribution, actions)
-        entropies = th.stack([d.entropy() for d in distribution.distribution], dim=1)
+        gate_log_prob, actor_log_prob = distribution.head_log_probs(actions)
+        gate_entropy, actor_entropy = distribution.head_entropies()
         return StreamOutputs(
             gate_values=self.value_net(latent).flatten(),
             ext_values=self.ext_value_net(latent).flatten(),
             gate_log_prob=gate_log_prob,
             actor_log_prob=actor_log_prob,
-            gate_entropy=entropies[:, 0],
-            actor_entropy=entropies[:, 1:].sum(dim=1),
+            gate_entropy=gate_entropy,
+            actor_entropy=actor_entropy,
             prediction_loss=prediction_loss,
         )
-
-    @staticmethod
-    def _split_log_prob(distribution: MultiCategoricalDistribution, actions: th.Tensor):
-        per_head = th.stack(
-            [d.log_prob(a) for d, a in zip(distribution.distribution, th.unbind(actions.long(), dim=1))], dim=1
-        )
-        return per_head[:, 0], per_head[:, 1:].sum(dim=1)

@@ -354,7 +354,9 @@ class OpCostPPO(RecurrentPPO):
                                                    gate=None if self.gate is None else self._gate_pathways)
             hidden = step.hidden
             actions = step.actions.cpu().numpy()
-            new_obs, rewards, dones, infos = env.step(actions)
+            # a Gaussian's sample is clipped into the box for the env, and kept as drawn for its log-probability
+            env_actions = np.clip(actions, self.action_space.low, self.action_space.high) if self.policy.continuous else actions
+            new_obs, rewards, dones, infos = env.step(env_actions)
             self.num_timesteps += env.num_envs
             callback.update_locals(locals())
             if not callback.on_step():
