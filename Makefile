@@ -30,9 +30,9 @@ docs: install
 	$(BIN)/python -m pip install --quiet -e ".[docs]"
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
-# The committed results and models, without the code's history.
-results-archive:
-	git archive --format=tar.gz --output results.tar.gz HEAD benchmarks/results
+# The committed results and models, without the code's history (the models without their optimizer's moments).
+results-archive: install
+	$(BIN)/python benchmarks/results_archive.py
 
 # Mutation testing of the wrapper, the two-stream algorithm, the callbacks and the resume path
 # (pyproject.toml's [tool.mutmut]); about an hour on 2 cores, then the kill rate per module.

@@ -20,7 +20,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["EnvFamily", "GENERIC", "family_of", "spec_of", "importable_id", "FAMILY_MODULES"]
+__all__ = ["EnvFamily", "GENERIC", "family_of", "spec_of", "importable_id", "FAMILY_MODULES", "FAMILY_PACKAGES"]
 
 SELF_REGISTERING = ("gymnasium", "opcost_gym", "minigrid", "ale_py", "vizdoom")  # their ids need no module:
 
@@ -69,6 +69,8 @@ FAMILY_MODULES = {  # each family's module, and the packages its env classes and
     "opcost_gym.envs.vizdoom": ("opcost_gym.envs.vizdoom", "vizdoom"),
     "opcost_gym.envs.atari": ("opcost_gym.envs.atari", "ale_py"),
 }
+FAMILY_PACKAGES = tuple(package for module, packages in FAMILY_MODULES.items() for package in packages if package != module)
+"""The packages the families' envs come from (and that register their own ids)."""
 
 
 def spec_of(env_id: str) -> gym.envs.registration.EnvSpec:
@@ -80,10 +82,9 @@ def spec_of(env_id: str) -> gym.envs.registration.EnvSpec:
     if module:
         importlib.import_module(module)
     elif name not in gym.registry:
-        for family_module, packages in FAMILY_MODULES.items():
-            for package in packages:
-                if package != family_module and importlib.util.find_spec(package) is not None:
-                    importlib.import_module(package)
+        for package in FAMILY_PACKAGES:
+            if importlib.util.find_spec(package) is not None:
+                importlib.import_module(package)
     return gym.spec(name)
 
 

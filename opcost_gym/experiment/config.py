@@ -22,7 +22,7 @@ from typing import Any
 import gymnasium as gym
 
 import opcost_gym
-from opcost_gym.envs.family import importable_id, spec_of
+from opcost_gym.envs.family import FAMILY_PACKAGES, importable_id, spec_of
 from opcost_gym.pathways import COST_FORMS
 from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS
 from opcost_gym.sb3.policy import UPDATE_RULES
@@ -35,7 +35,7 @@ __all__ = ["TrainConfig", "make_env", "check_envs", "field_help", "package_versi
 ALGOS = ("opcost-ppo", "recurrent-ppo")
 RUN_SET_ENV_KEYS = ("lam", "k", "asynchronous", "cost_form")  # the wrapper's, set by the run's own fields
 GATES = ("learned", "foreseen")
-_PACKAGES = ("opcost_gym", "gymnasium", "minigrid", "vizdoom", "ale_py", "stable_baselines3", "sb3_contrib", "torch", "numpy")
+_PACKAGES = ("opcost_gym", "gymnasium", *FAMILY_PACKAGES, "stable_baselines3", "sb3_contrib", "torch", "numpy")
 
 
 @dataclass
@@ -56,7 +56,7 @@ class TrainConfig:
     """Envs stepped in parallel."""
     subprocess_envs: bool = False
     """Step each env in a worker process of its own (SB3's ``SubprocVecEnv``), so envs and learner
-    share the cores; it pays where an env step costs more than the pipe to it (ViZDoom, not MiniGrid).
+    share the cores; it pays where an env step costs more than the pipe to it (a game engine, not a grid world).
     Such envs are made anew on ``--resume``."""
     lam: float = 0.0
     """Weight of the operation reward once the bonus is on."""

@@ -57,8 +57,8 @@ def _job(config: dict[str, Any], out: str, episodes: int, eval_seed: int) -> tup
     """Trains (or resumes) and evaluates one run; returns its folder and the traceback if it failed."""
     try:
         use_threads(1)  # the jobs share the cores
-        # ViZDoom writes _vizdoom/ into the working directory, and two processes creating it at once
-        # crash one of them: each job works in a folder of its own.
+        # an env may write into the working directory (a game engine's config folder), and two
+        # processes creating it at once crash one of them: each job works in a folder of its own.
         os.chdir(tempfile.mkdtemp(prefix="opcost-job-"))
         run = RunFolder(out)
         if not run.model_file.is_file():
