@@ -17,7 +17,7 @@ import timeit
 import numpy as np
 import torch as th
 
-from opcost_gym.envs import block_mean
+from opcost_gym.views import block_mean
 from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, nature_cnn, small_pixel_cnn
 
 

@@ -14,6 +14,8 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from opcost_gym.views import View
+
 __all__ = ["Pathway", "UniformTicks", "CategoricalTicks", "default_pathways", "first_observing", "first_predicting",
            "COST_FORMS", "ops_rewards"]
 
@@ -89,16 +91,20 @@ class Pathway:
             ``UniformTicks`` or ``CategoricalTicks`` drawn each time the pathway runs.
         energy_cost: Energy the pathway spends, a finite float >= 0.
         observes: Whether the pathway delivers the real observation.
+        view: For an observing pathway, what it sees of the observation (``opcost_gym.views``:
+            a downscaled, cropped or noisy copy), delivered into a key named after the pathway;
+            ``None``: the whole observation.
 
     Examples:
         >>> Pathway("observe", time_cost=3, energy_cost=3.0, observes=True)
-        Pathway(name='observe', time_cost=3, energy_cost=3.0, observes=True)
+        Pathway(name='observe', time_cost=3, energy_cost=3.0, observes=True, view=None)
     """
 
     name: str
     time_cost: int | TickDistribution
     energy_cost: float
     observes: bool
+    view: View | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -117,6 +123,9 @@ class Pathway:
             )
         if not isinstance(self.observes, bool):
             raise TypeError(f"Pathway {self.name!r}: observes must be a bool, actual value: {self.observes!r}")
+        if self.view is not None and not (self.observes and isinstance(self.view, View)):
+            raise ValueError(f"Pathway {self.name!r}: view must be an opcost_gym.views.View of an observing pathway, "
+                             f"actual value: {self.view!r}")
         if not random:
             object.__setattr__(self, "time_cost", int(self.time_cost))
         object.__setattr__(self, "energy_cost", energy)

@@ -65,7 +65,9 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         env: The env to wrap.
         pathways: The pathways, at least two, at least one observing. ``None`` gives the paper's
             ``observe`` (time ``k`` if ``asynchronous`` else 1, energy ``k``) and ``predict``
-            (time 1, energy 1); ``k`` and ``asynchronous`` only shape these defaults.
+            (time 1, energy 1); ``k`` and ``asynchronous`` only shape these defaults. A pathway with a
+            ``view`` (``opcost_gym.views``) delivers what it sees into a key named after it, the env's
+            keys masked; ``pathway_keys`` lists the keys each pathway delivers.
         k: The observe pathway's cost relative to predicting.
         asynchronous: Whether observing takes ``k`` ticks in the default pathways.
         lam: Weight of ``reward_ops`` in the reward; settable at run time (``set_lam`` through
@@ -187,7 +189,20 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         }
         if self._random_time:
             added[TICKS_KEY] = spaces.Discrete(max(p.max_ticks for p in self.pathways) + 1)
-        self.observation_space = spaces.Dict({**inner_obs, **added})
+        self._views = {i: p.view for i, p in enumerate(self.pathways) if p.view is not None}
+        view_spaces = {}
+        for i, view in self._views.items():
+            name = self.pathways[i].name
+            if name in inner_obs or name in added_keys:
+                raise ValueError(f"Pathway {name!r}: its view's observation key clashes with the env's or the "
+                                 f"wrapper's keys; rename the pathway")
+            view_spaces[name] = view.space(env.observation_space)
+        self.pathway_keys = tuple(
+            ((p.name,) if p.view is not None else tuple(inner_obs)) if p.observes else () for p in self.pathways)
+        """The perception keys each pathway delivers: the env's, its view's own, or none (predicting)."""
+        self.observation_space = spaces.Dict({**inner_obs, **view_spaces, **added})
+        self._zero_views = {name: create_zero_array(space) for name, space in view_spaces.items()}
+        self._last_views = self._zero_views
         try:
             self._zero_obs = create_zero_array(env.observation_space)
         except CustomSpaceError as error:
@@ -233,9 +248,10 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self._last_obs = obs
+        self._last_obs, self._last_views = self._zero_obs, self._zero_views
         self._episode = _EpisodeTally(self.pathways)
-        return self._augment(obs, self._reset_op, True, _fresh_copy(self._zero_prev_action), 0), info
+        delivered, views = self._deliver(self._reset_op, True, obs)
+        return self._augment(delivered, self._reset_op, True, _fresh_copy(self._zero_prev_action), 0, views), info
 
     def step(self, action):
         op, env_action = self._split_action(action)
@@ -252,11 +268,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             reward_ext += float(reward)
             ticks += 1
 
-        if observes:
-            self._last_obs = obs
-            delivered = obs
-        else:
-            delivered = _fresh_copy(self._last_obs if self.masked_obs == "last" else self._zero_obs)
+        delivered, views = self._deliver(op, observes, obs)
         if self._discrete_inner:
             prev_action = env_action  # an int
         elif self._flatten_prev_action:
@@ -278,7 +290,26 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if terminated or truncated:
             info[EPISODE_KEY] = self._episode.summary()
         reward = reward_ext + self._lam * reward_ops
-        return self._augment(delivered, op, observes, prev_action, ticks), reward, terminated, truncated, info
+        return self._augment(delivered, op, observes, prev_action, ticks, views), reward, terminated, truncated, info
+
+    def _deliver(self, op: int, observes: bool, obs) -> tuple[Any, dict[str, Any] | None]:
+        """The env's observation as pathway ``op`` delivers it, and its views' keys (``None``: no views):
+        a pathway's own keys get what it saw, the others are masked (zeros, or their last delivery)."""
+        view = self._views.get(op) if self._views else None
+        if observes and view is None:
+            self._last_obs = obs
+            delivered = obs
+        else:
+            delivered = _fresh_copy(self._last_obs if self.masked_obs == "last" else self._zero_obs)
+        if not self._views:
+            return delivered, None
+        if view is not None:
+            self._last_views = {**self._last_views, self.pathways[op].name: view(obs, self.np_random)}
+        views = _fresh_copy(self._last_views if self.masked_obs == "last" else self._zero_views)
+        if view is not None:
+            name = self.pathways[op].name
+            views[name] = _fresh_copy(self._last_views[name])
+        return delivered, views
 
     def _split_action(self, action) -> tuple[int, Any]:
         if self._discrete_inner:  # the common case, checked without a loop
@@ -303,8 +334,10 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             return int(action["op"]), action["action"]
         raise ValueError(f"action must lie in the action space {self.action_space}, actual value: {action!r}")
 
-    def _augment(self, obs, op: int, observed: bool, prev_action, ticks: int) -> dict[str, Any]:
+    def _augment(self, obs, op: int, observed: bool, prev_action, ticks: int, views: dict[str, Any] | None) -> dict[str, Any]:
         augmented = dict(obs) if self._merge_obs else {"obs": obs}
+        if views:
+            augmented.update(views)
         augmented["observed"] = self._observed_flags[observed].copy()
         augmented["op"] = self._op_values[op]
         augmented["prev_action"] = prev_action

@@ -55,7 +55,8 @@ class SpaceEnv(gym.Env):
 
     def _sample(self):
         self.observation_space.seed(int(self.np_random.integers(2**31)))
-        return self.observation_space.sample()
+        self.last_obs = self.observation_space.sample()
+        return self.last_obs
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)

@@ -349,8 +349,12 @@ def test_make_vec_on_every_registered_id(env_id, mode):
             v.close()
 
 
+# SB3's NatureCNN needs 36 pixels a side, and the glance preset's view is 30x40
+STOCK_SB3_IDS = [env_id for env_id in REGISTERED_IDS if "Glance" not in env_id]
+
+
 @pytest.mark.parametrize("algo, policy", [("PPO", "MultiInputPolicy"), ("RecurrentPPO", "MultiInputLstmPolicy")])
-@pytest.mark.parametrize("env_id", REGISTERED_IDS)
+@pytest.mark.parametrize("env_id", STOCK_SB3_IDS)
 def test_stock_sb3_policies_train_on_every_registered_id(env_id, algo, policy):
     import sb3_contrib
     import stable_baselines3

@@ -5,12 +5,11 @@ from __future__ import annotations
 import inspect
 
 import gymnasium as gym
-import numpy as np
 
 from opcost_gym.envs.family import family_of, spec_of
 from opcost_gym.wrappers import OpCostWrapper
 
-__all__ = ["register_envs", "make", "check_counts", "block_mean", "family_of", "OPCOST_IDS"]
+__all__ = ["register_envs", "make", "check_counts", "family_of", "OPCOST_IDS"]
 
 _WRAPPER_KWARGS = tuple(name for name in inspect.signature(OpCostWrapper).parameters if name != "env")
 
@@ -21,6 +20,7 @@ OPCOST_IDS = (
     "OpCost-MiniGrid-MultiRoom-N6-v0",
     "OpCost-Vizdoom-DefendCenter-v0",
     "OpCost-Vizdoom-DefendCenter-v1",
+    "OpCost-Vizdoom-DefendCenter-Glance-v1",
     "OpCost-ALE-Breakout-v5",
     "OpCost-ALE-Pong-v5",
 )
@@ -32,26 +32,6 @@ def check_counts(**counts: tuple[object, int]) -> None:
     for name, (value, least) in counts.items():
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise ValueError(f"{name} must be an integer >= {least}, actual value: {value!r}")
-
-
-def block_mean(screen: np.ndarray, factor: int, grey: bool) -> np.ndarray:
-    """The floor of the mean of each ``factor`` x ``factor`` block of ``screen`` (height, width,
-    channels; uint8), over its channels too with ``grey``: integer sums of whole rows, then strided
-    slices (``benchmarks/pixel_pipeline.py``: 4.6x the former per-offset sums on a grey screen)."""
-    h, w, c = screen.shape
-    f = factor
-    count = f * f * (c if grey else 1)
-    dtype = np.uint16 if count * 255 <= np.iinfo(np.uint16).max else np.uint32
-    pixels = screen.astype(dtype).reshape(h // f, f, w * c)
-    rows = pixels[:, 0]
-    for i in range(1, f):
-        rows = rows + pixels[:, i]
-    parts = rows.reshape(h // f, w // f, f * c).transpose(0, 2, 1)  # a block's columns and channels in axis 1
-    if grey:
-        total = sum(parts[:, j] for j in range(1, f * c)) + parts[:, 0]
-        return (total // count).astype(np.uint8)[..., None]
-    total = sum(parts[:, j * c:(j + 1) * c] for j in range(1, f)) + parts[:, :c]
-    return np.ascontiguousarray((total // count).astype(np.uint8).transpose(0, 2, 1))
 
 
 def register_envs() -> None:
@@ -87,6 +67,11 @@ def register_envs() -> None:
         id="OpCost-Vizdoom-DefendCenter-v1",
         entry_point="opcost_gym.envs.vizdoom:defend_center",
         kwargs={"frame_skip": 4, "scale_game_variables": True},
+    )
+    gym.register(  # v1 with a third pathway, a glance at a small grey screen
+        id="OpCost-Vizdoom-DefendCenter-Glance-v1",
+        entry_point="opcost_gym.envs.vizdoom:defend_center",
+        kwargs={"frame_skip": 4, "scale_game_variables": True, "glance": True},
     )
     # ---------------- Atari (ale-py) ----------------
     for game in ("Breakout", "Pong"):

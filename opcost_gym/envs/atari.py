@@ -11,8 +11,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from opcost_gym.envs import block_mean, check_counts
+from opcost_gym.envs import check_counts
 from opcost_gym.envs.family import EnvFamily
+from opcost_gym.views import block_mean
 from opcost_gym.wrappers import OpCostWrapper
 
 __all__ = ["GreyScreen", "atari", "FAMILY"]

@@ -3,7 +3,8 @@
 * ``DownscaleScreen``: averages blocks of the screen (and, for grey, its colours) so a CPU encoder
   can read it.
 * ``ScaleGameVariables``: divides each game variable by its full value.
-* ``defend_center``: the entry point of ``OpCost-Vizdoom-DefendCenter-v0`` and ``-v1``.
+* ``defend_center``: the entry point of ``OpCost-Vizdoom-DefendCenter-v0``, ``-v1`` and
+  ``-Glance-v1`` (three pathways: the full screen, a small grey glance, and predicting).
 * ``FAMILY``: the trace facts (``monsters_on_screen``, from the labels buffer evaluation turns on)
   and the screen a trace keeps.
 """
@@ -16,11 +17,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from opcost_gym.envs import block_mean, check_counts
+from opcost_gym.envs import check_counts
 from opcost_gym.envs.family import EnvFamily
+from opcost_gym.views import block_mean
+from opcost_gym.pathways import Pathway
+from opcost_gym.views import Downscale
 from opcost_gym.wrappers import OpCostWrapper
 
-__all__ = ["DownscaleScreen", "ScaleGameVariables", "defend_center", "monsters_on_screen", "screen_facts", "FAMILY",
+__all__ = ["DownscaleScreen", "ScaleGameVariables", "defend_center", "monsters_on_screen", "screen_facts", "FAMILY", "GLANCE_PATHWAYS",
            "DEFEND_CENTER_FULL"]
 
 DEFEND_CENTER_FULL = (26.0, 100.0)  # defend_the_center's starting ammo and health
@@ -69,8 +73,16 @@ class ScaleGameVariables(gym.ObservationWrapper, gym.utils.RecordConstructorArgs
         return {**observation, "gamevariables": observation["gamevariables"] / self.full}
 
 
+GLANCE_PATHWAYS = (  # energies from the encoders' measured cost: the glance's CNN a fifth of the full one's time
+    Pathway("observe", 1, 8.0, True),
+    Pathway("glance", 1, 2.0, True, view=Downscale(2, grey=True, key="screen")),
+    Pathway("predict", 1, 1.0, False),
+)
+
+
 def defend_center(frame_skip: int = 4, render_mode: str | None = None, scale_game_variables: bool = False,
-                  grey: bool = False, downscale: int = 2, labels: bool = False, **wrapper_kwargs) -> OpCostWrapper:
+                  grey: bool = False, downscale: int = 2, labels: bool = False, glance: bool = False,
+                  **wrapper_kwargs) -> OpCostWrapper:
     """ViZDoom defend_the_center (paper 3.3): the agent stands at the centre of a circular room and
     turns and shoots at monsters that come from the walls. +1 per kill, -1 for dying; ammunition is
     limited. Actions are ``Discrete(4)`` (0 presses no button). Observations are the screen, rendered
@@ -80,12 +92,15 @@ def defend_center(frame_skip: int = 4, render_mode: str | None = None, scale_gam
     sets the averaging factor (4: 30x40, which the policy encodes with a lighter CNN). With ``labels``
     the game also fills its labels buffer (``env.unwrapped.state.labels``: what is on screen, where),
     which evaluation traces read; the observation is the same.
-    Each env step advances the game ``frame_skip`` tics (default 4). The other keywords go to
-    ``OpCostWrapper``."""
+    Each env step advances the game ``frame_skip`` tics (default 4). With ``glance`` the pathways are
+    ``GLANCE_PATHWAYS``: ``observe`` (the screen and the game variables, energy 8), ``glance`` (the
+    screen at half the size in grey, 30x40, into the ``glance`` key, energy 2) and ``predict``
+    (energy 1). The other keywords go to ``OpCostWrapper``."""
     from vizdoom.gymnasium_wrapper.gymnasium_env_defns import VizdoomScenarioEnv
 
     check_counts(frame_skip=(frame_skip, 1), downscale=(downscale, 1))
-    for name, value in (("scale_game_variables", scale_game_variables), ("grey", grey), ("labels", labels)):
+    for name, value in (("scale_game_variables", scale_game_variables), ("grey", grey), ("labels", labels),
+                        ("glance", glance)):
         if not isinstance(value, bool):
             raise ValueError(f"{name} must be True or False, actual value: {value!r}")
 
@@ -101,6 +116,10 @@ def defend_center(frame_skip: int = 4, render_mode: str | None = None, scale_gam
     env = DownscaleScreen(env, factor=downscale, grey=grey)
     if scale_game_variables:
         env = ScaleGameVariables(env, DEFEND_CENTER_FULL)
+    if glance:
+        if "pathways" in wrapper_kwargs:
+            raise ValueError("give glance or pathways, not both")
+        wrapper_kwargs["pathways"] = GLANCE_PATHWAYS
     return OpCostWrapper(env, **wrapper_kwargs)
 
 

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from types import SimpleNamespace
 from typing import Any, NamedTuple
 
@@ -166,6 +167,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         use_sde: bool = False,
+        pathway_keys: Sequence[Sequence[str]] | None = None,
     ):
         missing = [key for key in RESERVED_KEYS if not isinstance(observation_space, spaces.Dict)
                    or key not in observation_space.spaces]
@@ -201,9 +203,15 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
                                 if key not in RESERVED_KEYS and key != TICKS_KEY]
         self.encoder_class = encoder_class
         self.encoder_kwargs = encoder_kwargs or {}
-        self.encoder = encoder_class(observation_space, self.perception_keys, hidden_size, **self.encoder_kwargs)
         self.continuous = continuous
         n_pathways = int(action_space.high[0]) if continuous else int(action_space.nvec[0])
+        self.pathway_keys = None if pathway_keys is None else [list(keys) for keys in pathway_keys]
+        self.encoder_keys, view_keys = self._key_groups(n_pathways)
+        self.encoder = encoder_class(observation_space, self.encoder_keys, hidden_size, **self.encoder_kwargs)
+        # one encoder per pathway view, into the same latent; None without views (the policy of two pathways)
+        self.view_encoders = nn.ModuleDict({
+            key: encoder_class(observation_space, [key], hidden_size, **self.encoder_kwargs) for key in view_keys
+        }) if view_keys else None
         actor_outputs = action_space.shape[0] - 1 if continuous else int(action_space.nvec[1:].sum())
         fused_input = hidden_size if update_rule == "fused" else 0
         timing_dim = sum(spaces.flatdim(observation_space[key]) for key in self.timing_keys)
@@ -216,6 +224,23 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.ext_value_net = mlp(hidden_size, self.net_arch, 1, 1.0)
         self.reset_counters()
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _key_groups(self, n_pathways: int) -> tuple[list[str], list[str]]:
+        """The perception keys ``self.encoder`` reads, and the view keys that get encoders of their own,
+        from ``pathway_keys`` (``OpCostWrapper.pathway_keys``: the keys each pathway delivers). The
+        first observing pathway's keys go to ``self.encoder``, each other pathway's one key to its own."""
+        if self.pathway_keys is None:
+            return self.perception_keys, []
+        delivered = [keys for keys in self.pathway_keys if keys]
+        if len(self.pathway_keys) != n_pathways or not delivered or \
+                any(key not in self.perception_keys for keys in delivered for key in keys):
+            raise ValueError(f"pathway_keys must list, for each of the {n_pathways} pathways, perception keys of the "
+                             f"observation ({self.perception_keys}), actual value: {self.pathway_keys!r}")
+        views = sorted({tuple(keys) for keys in delivered if keys != delivered[0]})
+        if any(len(keys) != 1 or keys[0] in delivered[0] for keys in views):
+            raise ValueError(f"pathway_keys: each pathway but the first observing one must deliver one key of its "
+                             f"own, actual value: {self.pathway_keys!r}")
+        return delivered[0], [keys[0] for keys in views]
 
     @property
     def lstm_actor(self) -> SimpleNamespace:
@@ -232,6 +257,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             prediction_horizon=self.prediction_horizon,
             encoder_class=self.encoder_class,
             encoder_kwargs=self.encoder_kwargs,
+            pathway_keys=self.pathway_keys,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
         )
@@ -243,9 +269,10 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         return 0.0
 
     def reset_counters(self) -> None:
-        """Zeroes ``encoder_calls`` and ``rows_seen``."""
+        """Zeroes ``encoder_calls``, ``rows_seen`` and, with views, ``encoder_calls_by_pathway``."""
         self.encoder_calls = 0
         self.rows_seen = 0
+        self.encoder_calls_by_pathway = [0] * len(self.pathway_keys or ())
 
     # ---------------------------------------------------------------- the recurrence
     def unroll(
@@ -270,12 +297,14 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         steps = rows // n_seq
 
         observed_rows = observed[:, 0].nonzero(as_tuple=True)[0]
-        if len(observed_rows) == rows:  # the gate held, or all observing: no gather
-            z = self.encoder({key: obs[key] for key in self.perception_keys})
+        if self.view_encoders is not None:
+            z = self._encode_views(obs, observed_rows, rows, count)
+        elif len(observed_rows) == rows:  # the gate held, or all observing: no gather
+            z = self.encoder({key: obs[key] for key in self.encoder_keys})
         else:
             z = th.zeros(rows, self.hidden_size, device=observed.device)
             if len(observed_rows):
-                z[observed_rows] = self.encoder({key: obs[key][observed_rows] for key in self.perception_keys})
+                z[observed_rows] = self.encoder({key: obs[key][observed_rows] for key in self.encoder_keys})
         if count:
             self.encoder_calls += len(observed_rows)
             self.rows_seen += rows
@@ -304,6 +333,21 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         else:
             prediction_loss = th.zeros((), device=observed.device)
         return latent, h.unsqueeze(0), prediction_loss
+
+    def _encode_views(self, obs: dict[str, th.Tensor], observed_rows: th.Tensor, rows: int, count: bool) -> th.Tensor:
+        """The encoding of each observed row by the encoder of the pathway that ran there."""
+        z = th.zeros(rows, self.hidden_size, device=observed_rows.device)
+        ops = obs["op"].long().reshape(-1)[observed_rows]
+        for pathway, keys in enumerate(self.pathway_keys):
+            if not keys:
+                continue
+            encoder = self.encoder if keys == self.encoder_keys else self.view_encoders[keys[0]]
+            ran = observed_rows[ops == pathway]
+            if len(ran):
+                z[ran] = encoder({key: obs[key][ran] for key in keys})
+            if count:
+                self.encoder_calls_by_pathway[pathway] += len(ran)
+        return z
 
     def _prediction_loss(self, predicted: th.Tensor, encoded: th.Tensor, cell_input: th.Tensor, targets: th.Tensor,
                          n_seq: int) -> th.Tensor:

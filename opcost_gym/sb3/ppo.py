@@ -290,6 +290,9 @@ class OpCostPPO(RecurrentPPO):
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
+        if self.env is not None:  # the keys each pathway delivers, for an encoder per view (a loaded model keeps its own)
+            self.policy_kwargs.setdefault(
+                "pathway_keys", self.env.env_method("get_wrapper_attr", "pathway_keys", indices=[0])[0])
         super()._setup_model()
         if not isinstance(self.policy, OpCostPolicy):
             raise TypeError(f"policy must be OpCostPolicy (or a subclass), actual value: {type(self.policy).__name__}")
