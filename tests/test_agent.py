@@ -12,6 +12,7 @@ import torch as th
 from gymnasium import spaces
 from sb3_contrib import RecurrentPPO
 from stable_baselines3.common.distributions import MultiCategoricalDistribution
+from torch.distributions import Categorical
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -19,7 +20,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import opcost_gym
 from opcost_gym import OpCostWrapper
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
-from opcost_gym.sb3.policy import UncheckedMultiCategorical, run_in_segments
+from opcost_gym.sb3.policy import GatedActions, run_in_segments
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer, gae
 from opcost_gym.sb3.torch_layers import PerceptionEncoder
 from tests.envs import TickEnv
@@ -893,18 +894,18 @@ def test_a_bfloat16_pixel_encoder_warns_on_a_cpu_without_bfloat16_instructions(m
                          "them and the pixel CNN runs several times slower than in float32"] if warns else [])
 
 
-def test_the_unchecked_distribution_gives_sb3s_values():
+def test_the_gated_distribution_samples_as_sb3s_multi_categorical():
     logits = th.randn(64, 2 + 3, generator=th.Generator().manual_seed(0)) * 3
     checked = MultiCategoricalDistribution([2, 3]).proba_distribution(logits)
-    unchecked = UncheckedMultiCategorical([2, 3]).proba_distribution(logits)
-    assert all(not d._validate_args for d in unchecked.distribution)
+    gate, actor = (Categorical(logits=part, validate_args=False) for part in th.split(logits, [2, 3], dim=1))
+    gated = GatedActions(gate, [actor])
     samples = []
-    for distribution in (checked, unchecked):
+    for distribution in (checked, gated):
         th.manual_seed(1)
-        samples.append(distribution.sample())
-    assert th.equal(*samples)
-    assert th.equal(checked.log_prob(samples[0]), unchecked.log_prob(samples[0]))
-    assert th.equal(checked.entropy(), unchecked.entropy())
-    assert th.equal(checked.mode(), unchecked.mode())
+        samples.append(distribution.get_actions())
+    assert th.equal(*samples)  # the same draws: committed models evaluate to the same episodes
+    assert th.equal(checked.get_actions(deterministic=True), gated.get_actions(deterministic=True))
+    th.testing.assert_close(checked.log_prob(samples[0]), gated.log_prob(samples[0]))
+    th.testing.assert_close(checked.entropy(), gated.entropy())
     with pytest.raises(RuntimeError, match="probability tensor contains"):
-        UncheckedMultiCategorical([2, 3]).proba_distribution(th.full((1, 5), float("nan"))).sample()
+        GatedActions(Categorical(logits=th.full((1, 2), float("nan")), validate_args=False), []).get_actions()

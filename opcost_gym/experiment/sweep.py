@@ -17,6 +17,7 @@ import signal
 import tempfile
 import threading
 import traceback
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
@@ -37,6 +38,8 @@ BACKENDS = ("local", "ray")
 _COLUMNS = ("success", "return_ext", "prediction_rate", "energy")
 RAY_RETRIES = 2
 """Times Ray runs a job again after its worker process died."""
+RAY_STOP_SECONDS = 120
+"""How long a Ray sweep stopped by a signal waits for its jobs to write their checkpoints."""
 
 
 def run_name(config: TrainConfig) -> str:
@@ -196,25 +199,29 @@ def _with_absolute_fork(config: TrainConfig) -> TrainConfig:
 
 def _run_locally(jobs, workers: int, bar: tqdm) -> list[tuple[str, str | None]]:
     outcomes = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool, _workers_end_with(pool):
-        for future in as_completed([pool.submit(_job, *job) for job in jobs]):
-            outcomes.append(future.result())
-            bar.update()
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        def stop_workers():  # SIGTERM: each writes a checkpoint at its next rollout and ends
+            for process in list(pool._processes.values()):  # noqa: SLF001 (the executor has no public kill)
+                process.terminate()
+
+        with _workers_end_with(stop_workers):
+            for future in as_completed([pool.submit(_job, *job) for job in jobs]):
+                outcomes.append(future.result())
+                bar.update()
     return outcomes
 
 
 @contextlib.contextmanager
-def _workers_end_with(pool: ProcessPoolExecutor):
-    """A sweep stopped by SIGTERM or Ctrl-C stops its workers too, so none trains on unseen (and holds
-    its run folder's lock); their checkpoints let the sweep run again resume them."""
+def _workers_end_with(stop_workers: Callable[[], None]):
+    """A sweep stopped by SIGTERM or Ctrl-C stops its workers too (``stop_workers``), so none trains on
+    unseen (and holds its run folder's lock); their checkpoints let the sweep run again resume them."""
     handles_sigterm = threading.current_thread() is threading.main_thread()
     if handles_sigterm:
         previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         yield
     except BaseException:
-        for process in list(pool._processes.values()):  # noqa: SLF001 (the executor has no public kill)
-            process.terminate()
+        stop_workers()
         raise
     finally:
         if handles_sigterm:
@@ -231,10 +238,17 @@ def _run_on_ray(ray, jobs, address: str | None, bar: tqdm) -> list[tuple[str, st
     # a job whose worker process dies (a lost node, out of memory) is retried, from its checkpoint
     remote_job = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(_job)
     waiting, outcomes = [remote_job.remote(*job) for job in jobs], []
-    while waiting:
-        done, waiting = ray.wait(waiting, num_returns=1)
-        outcomes.append(ray.get(done[0]))
-        bar.update()
+
+    def stop_workers():  # a cancelled job gets a Ctrl-C: it writes a checkpoint at its next rollout and ends
+        for job in waiting:
+            ray.cancel(job)
+        ray.wait(waiting, num_returns=len(waiting), timeout=RAY_STOP_SECONDS)
+
+    with _workers_end_with(stop_workers):
+        while waiting:
+            done, waiting = ray.wait(waiting, num_returns=1)
+            outcomes.append(ray.get(done[0]))
+            bar.update()
     return outcomes
 
 

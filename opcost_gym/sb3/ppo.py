@@ -290,7 +290,8 @@ class OpCostPPO(RecurrentPPO):
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
-        if self.env is not None:  # the keys each pathway delivers, for an encoder per view (a loaded model keeps its own)
+        if self.env is not None and issubclass(self.policy_class, OpCostPolicy):
+            # the keys each pathway delivers, for an encoder per view (a loaded model keeps its own)
             self.policy_kwargs.setdefault(
                 "pathway_keys", self.env.env_method("get_wrapper_attr", "pathway_keys", indices=[0])[0])
         super()._setup_model()
