@@ -419,8 +419,10 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         gym.ActionWrapper.__init__(self, env)
         if not 0.0 <= predict_probability <= 1.0:
             raise ValueError(f"predict_probability must lie in [0, 1], actual value: {predict_probability!r}")
-        if not isinstance(env.action_space, gym.spaces.MultiDiscrete):
-            raise TypeError(f"RandomGate needs an OpCostWrapper with a MultiDiscrete action space, actual: {env.action_space}")
+        space = env.action_space
+        if not (isinstance(space, spaces.MultiDiscrete) or isinstance(space, spaces.Box) and len(space.shape) == 1):
+            raise TypeError(f"RandomGate needs an OpCostWrapper with a MultiDiscrete action space, or the Box of "
+                            f"action_layout='box', actual: {space}")
         pathways = env.get_wrapper_attr("pathways")
         self._predict_op = first_predicting(pathways, "RandomGate")
         self.predict_probability = float(predict_probability)

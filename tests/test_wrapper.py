@@ -297,8 +297,8 @@ def test_random_gate_overrides_the_pathway():
         RandomGate(OpCostWrapper(TickEnv()), predict_probability=1.5)
     with pytest.raises(ValueError, match="^RandomGate needs a pathway with observes=False to predict with$"):
         RandomGate(OpCostWrapper(TickEnv(), pathways=[Pathway("a", 1, 1.0, True), Pathway("b", 1, 2.0, True)]), 0.5)
-    with pytest.raises(TypeError, match=r"^RandomGate needs an OpCostWrapper with a MultiDiscrete action space, "
-                                        r"actual: Dict"):
+    with pytest.raises(TypeError, match=r"^RandomGate needs an OpCostWrapper with a MultiDiscrete action space, or "
+                                        r"the Box of action_layout='box', actual: Dict"):
         RandomGate(OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,)))), 0.5)
 
 
@@ -569,3 +569,13 @@ def test_reference_gates_play_a_gaussian_actor():
         assert episodes[0]["steps"] == 200 and 0.3 < episodes[0]["prediction_rate"] < 0.7
     with pytest.raises(ValueError, match="needs discrete env actions"):
         fit_foreseen_error(model, env, 0.5, episodes=1)
+
+
+def test_the_random_gate_draws_the_pathway_of_a_box_layout():
+    from opcost_gym import RandomGate
+
+    env = RandomGate(OpCostWrapper(gym.make("Pendulum-v1"), action_layout="box"), predict_probability=0.5)
+    env.reset(seed=0)
+    ops = [env.step(np.array([0.0, 0.3], np.float32))[4]["op"] for _ in range(200)]
+    assert set(ops) == {0, 1} and 0.4 < np.mean(ops) < 0.6
+    check_env(env, skip_render_check=True)

@@ -44,6 +44,7 @@ declare -A FORMS=(
   [charge_target0.75_300k]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 300000"
   [charge_target0.7_300k]="--cost-form charge --target-prediction 0.7 --lam-kp 0.5 --steps 300000"
   [charge_target0.5_150k_ent0.001]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 150000 --ent-coef 0.001"
+  [charge_target0.5_300k_lr0.00025]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 300000 --learning-rate 0.00025"
   [charge_target0.75_300k_ent0.001]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 300000 --ent-coef 0.001"
   [foreseen_target0.5]="--gate foreseen --target-prediction 0.5"
   [foreseen_target0.75]="--gate foreseen --target-prediction 0.75"

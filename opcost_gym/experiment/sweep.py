@@ -215,21 +215,25 @@ def _run_locally(jobs, workers: int, bar: tqdm) -> list[tuple[str, str | None]]:
 def _workers_end_with(stop_workers: Callable[[], None]):
     """A sweep stopped by SIGTERM or Ctrl-C stops its workers too (``stop_workers``), so none trains on
     unseen (and holds its run folder's lock); their checkpoints let the sweep run again resume them."""
+    received: list[int] = []
+
+    def exit_on_sigterm(signum, frame):
+        received.append(signum)
+        raise SystemExit(128 + signum)
+
     handles_sigterm = threading.current_thread() is threading.main_thread()
     if handles_sigterm:
-        previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
+        previous = signal.signal(signal.SIGTERM, exit_on_sigterm)
     try:
         yield
     except BaseException:
         stop_workers()
+        if received:  # Ray's wait turns the handler's exit into SystemExit(1): exit with the signal's status
+            raise SystemExit(128 + received[0]) from None
         raise
     finally:
         if handles_sigterm:
             signal.signal(signal.SIGTERM, previous)
-
-
-def _exit_on_sigterm(signum, frame):
-    raise SystemExit(128 + signum)
 
 
 def _run_on_ray(ray, jobs, address: str | None, bar: tqdm) -> list[tuple[str, str | None]]:
