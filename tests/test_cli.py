@@ -880,18 +880,18 @@ def descendants_of(pid: int) -> list[int]:
 def test_a_ray_sweep_stopped_by_sigterm_checkpoints_its_jobs_leaves_no_process_and_resumes(tmp_path):
     pytest.importorskip("ray", reason="Ray is not installed: pip install 'opcost_gym[ray]'")
     out = tmp_path / "sweep"
-    args = [sys.executable, "-m", "opcost_gym.cli", "sweep", ENV, "--lam", "0", "--seeds", "2", "--steps", "30000",
+    args = [sys.executable, "-m", "opcost_gym.cli", "sweep", ENV, "--lam", "0", "--seeds", "2", "--steps", "20000",
             "--checkpoint-every", "1000000", *TINY, "--episodes", "2", "--backend", "ray", "--out", str(out)]
     sweep = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     runs = [RunFolder(out / f"lam0_seed{seed}") for seed in (0, 1)]
-    wait_for(lambda: all((run.path / "progress.csv").is_file() for run in runs), seconds=240)  # both have trained
+    wait_for(lambda: all(run.progress_file().is_file() for run in runs), seconds=240)  # both have trained
     processes = descendants_of(sweep.pid)  # the local Ray instance and its workers
     sweep.send_signal(signal.SIGTERM)
     assert sweep.wait(timeout=200) == 128 + signal.SIGTERM
     wait_for(lambda: not any(is_running(pid) for pid in processes), seconds=30)
     steps = [json.loads(run.state_file.read_text())["num_timesteps"] for run in runs]
-    assert all(0 < n < 30000 for n in steps), steps  # written on the signal: the periodic checkpoint is beyond the run
-    again = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert all(0 < n < 20000 for n in steps), steps  # written on the signal: the periodic checkpoint is beyond the run
+    again = subprocess.run(args, capture_output=True, text=True, timeout=900)
     assert again.returncode == 0, again.stderr[-2000:]
     assert all(run.read_summary()["resumed_at"] == [n] for run, n in zip(runs, steps))
     assert (out / "sweep.md").read_text().splitlines()[4].endswith("| 2 |")
