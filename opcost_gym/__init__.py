@@ -1,7 +1,8 @@
 """opcost_gym: the cost of perception as part of reinforcement learning.
 
-Public API: ``Pathway`` (with ``UniformTicks`` and ``CategoricalTicks`` for random time costs), ``OpCostWrapper``, ``RandomGate`` (the observational-dropout baseline),
-``make`` and the registered ``OpCost-*`` ids. The Stable-Baselines3 agent lives in
+Public API: ``Pathway`` (with ``UniformTicks`` and ``CategoricalTicks`` for random time costs, and
+the views of ``opcost_gym.views`` for what an observing pathway sees), ``OpCostWrapper``,
+``RandomGate`` (the observational-dropout baseline), ``make`` and the registered ``OpCost-*`` ids. The Stable-Baselines3 agent lives in
 ``opcost_gym.sb3`` and is imported on first use, so importing this package does not import torch.
 The experiment harness (run folders, training, evaluation, plots, sweeps) is ``opcost_gym.experiment``,
 which the ``opcost`` command line drives.
