@@ -19,6 +19,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import opcost_gym
 from opcost_gym import OpCostWrapper
+from opcost_gym.pathways import default_pathways
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.policy import GatedActions, run_in_segments
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer, gae
@@ -497,12 +498,19 @@ def step_info(observed: bool, reward_ext: float, episode: dict | None = None) ->
     return info
 
 
+def fake_vec_env(lam: float) -> SimpleNamespace:
+    """The calls ``OpCostMetrics`` makes on a vector env: its wrapper's ``lam`` and pathways."""
+    attributes = {"_lam": lam, "pathways": default_pathways()}
+    return SimpleNamespace(env_method=lambda method, name, **kwargs: [attributes[name]],
+                           get_attr=lambda name, **kwargs: [lam])
+
+
 def test_metrics_logged_from_hand_fed_steps():
     metrics = OpCostMetrics(window=2)
     policy = SimpleNamespace(encoder_calls=0, rows_seen=0)
     policy.reset_counters = lambda: policy.__dict__.update(encoder_calls=0, rows_seen=0)
     logger = RecordingLogger()
-    env = SimpleNamespace(env_method=lambda *args, **kwargs: [0.25], get_attr=lambda *args, **kwargs: [0.25])
+    env = fake_vec_env(lam=0.25)
     metrics.model = SimpleNamespace(policy=policy, logger=logger, get_env=lambda: env)
     metrics._on_rollout_start()
     episode_a = {"prediction_rate": 0.2, "energy": 6.0}
@@ -535,7 +543,7 @@ def test_metrics_logged_from_hand_fed_steps():
 def test_metrics_without_encoder_counters():
     metrics = OpCostMetrics()
     logger = RecordingLogger()
-    env = SimpleNamespace(env_method=lambda *args, **kwargs: [0.0], get_attr=lambda *args, **kwargs: [0.0])
+    env = fake_vec_env(lam=0.0)
     metrics.model = SimpleNamespace(policy=SimpleNamespace(), logger=logger, get_env=lambda: env)  # a stock policy
     metrics._on_rollout_start()
     metrics.locals = {"infos": [step_info(True, 1.0)]}

@@ -134,3 +134,21 @@ def test_the_glance_preset_has_three_pathways_and_trains():
     env.close()
     with pytest.raises(ValueError, match="give glance or pathways, not both"):
         opcost_gym.make("OpCost-Vizdoom-DefendCenter-Glance-v1", pathways=[Pathway("a", 1, 1.0, True), Pathway("b", 1, 1.0, False)])
+
+
+def test_the_metrics_log_how_often_each_of_three_pathways_ran(tmp_path):
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
+    from opcost_gym.sb3 import OpCostMetrics
+
+    model = OpCostPPO(OpCostPolicy, glance_env(Downscale(2, grey=True, key="screen")), n_steps=64, batch_size=64,
+                      hold_gate=False, seed=0, device="cpu")
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(64, callback=OpCostMetrics())
+    with open(tmp_path / "progress.csv", newline="") as f:
+        row = next(csv.DictReader(f))
+    shares = [float(row[f"opcost/pathway_share/{name}"]) for name in ("observe", "glance", "predict")]
+    assert abs(sum(shares) - 1) < 1e-9 and all(0 < share < 1 for share in shares)
+    assert abs(shares[2] - float(row["opcost/prediction_rate"])) < 1e-9

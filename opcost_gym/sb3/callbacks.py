@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from opcost_gym.wrappers import EPISODE_KEY, OBSERVED_KEY, REWARD_EXT_KEY
+from opcost_gym.wrappers import EPISODE_KEY, OBSERVED_KEY, OP_KEY, REWARD_EXT_KEY
 
 __all__ = ["OpCostMetrics", "BonusSchedule", "ConstrainedLam", "StopWhenSolved", "BONUS_METRICS", "CONSTRAINTS"]
 
@@ -26,6 +26,8 @@ class OpCostMetrics(BaseCallback):
     """Logs under ``opcost/``, once per rollout:
 
     * ``prediction_rate``: fraction of this rollout's steps that did not observe;
+    * ``pathway_share/<name>``: fraction of this rollout's steps that ran each pathway (with more
+      than two pathways, where the prediction rate alone does not say which observing one ran);
     * ``episode_prediction_rate``, ``energy_per_episode`` and ``episode_return_ext`` (the return
       without the operation reward): means over the last ``window`` episodes;
     * ``lam``: the env's current ``lam``;
@@ -43,9 +45,15 @@ class OpCostMetrics(BaseCallback):
         self._running_returns: np.ndarray | None = None
         self._observed = 0
         self._steps = 0
+        self._pathway_names: list[str] = []
+        self._pathway_steps: np.ndarray = np.zeros(0)
 
     def _on_rollout_start(self) -> None:
         self._observed = self._steps = 0
+        if not self._pathway_names:
+            pathways = self.training_env.env_method("get_wrapper_attr", "pathways", indices=[0])[0]
+            self._pathway_names = [p.name for p in pathways] if len(pathways) > 2 else []
+        self._pathway_steps = np.zeros(len(self._pathway_names))
         if hasattr(self.model.policy, "reset_counters"):
             self.model.policy.reset_counters()
 
@@ -56,6 +64,8 @@ class OpCostMetrics(BaseCallback):
         for index, info in enumerate(infos):
             self._observed += int(info[OBSERVED_KEY])
             self._steps += 1
+            if self._pathway_names:
+                self._pathway_steps[info[OP_KEY]] += 1
             self._running_returns[index] += info[REWARD_EXT_KEY]
             episode = info.get(EPISODE_KEY)
             if episode is not None:
@@ -68,6 +78,8 @@ class OpCostMetrics(BaseCallback):
     def _on_rollout_end(self) -> None:
         if self._steps:
             self.logger.record("opcost/prediction_rate", 1.0 - self._observed / self._steps)
+            for name, steps in zip(self._pathway_names, self._pathway_steps):
+                self.logger.record(f"opcost/pathway_share/{name}", steps / self._steps)
         if self.episode_prediction_rates:
             self.logger.record("opcost/episode_prediction_rate", float(np.mean(self.episode_prediction_rates)))
             self.logger.record("opcost/energy_per_episode", float(np.mean(self.episode_energies)))
