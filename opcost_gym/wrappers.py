@@ -303,13 +303,13 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             delivered = _fresh_copy(self._last_obs if self.masked_obs == "last" else self._zero_obs)
         if not self._views:
             return delivered, None
-        if view is not None:
-            self._last_views = {**self._last_views, self.pathways[op].name: view(obs, self.np_random)}
-        views = _fresh_copy(self._last_views if self.masked_obs == "last" else self._zero_views)
-        if view is not None:
+        if view is None:
+            views = self._last_views if self.masked_obs == "last" else self._zero_views
+        else:
             name = self.pathways[op].name
-            views[name] = _fresh_copy(self._last_views[name])
-        return delivered, views
+            self._last_views = {**self._last_views, name: view(obs, self.np_random)}
+            views = self._last_views if self.masked_obs == "last" else {**self._zero_views, name: self._last_views[name]}
+        return delivered, _fresh_copy(views)
 
     def _split_action(self, action) -> tuple[int, Any]:
         if self._discrete_inner:  # the common case, checked without a loop

@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from opcost_gym.envs import check_counts
-from opcost_gym.envs.family import EnvFamily
+from opcost_gym.envs.family import EnvFamily, last_screen
 from opcost_gym.views import block_mean
 from opcost_gym.wrappers import OpCostWrapper
 
@@ -62,4 +62,4 @@ def atari(game: str = "Breakout", frame_skip: int = 4, downscale: int = 2, stick
     return OpCostWrapper(GreyScreen(env, factor=downscale), **wrapper_kwargs)
 
 
-FAMILY = EnvFamily("atari", screen=lambda env: env.get_wrapper_attr("last_screen"))
+FAMILY = EnvFamily("atari", screen=last_screen)

@@ -20,7 +20,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["EnvFamily", "GENERIC", "family_of", "spec_of", "importable_id", "FAMILY_MODULES", "FAMILY_PACKAGES"]
+__all__ = ["EnvFamily", "GENERIC", "family_of", "spec_of", "importable_id", "last_screen", "FAMILY_MODULES",
+           "FAMILY_PACKAGES"]
 
 SELF_REGISTERING = ("gymnasium", "opcost_gym", "minigrid", "ale_py", "vizdoom")  # their ids need no module:
 
@@ -35,6 +36,11 @@ def _render_scene(env: gym.Env) -> tuple[np.ndarray, np.ndarray | None]:
 
 def _as_is(env: gym.Env) -> gym.Env:
     return env
+
+
+def last_screen(env: gym.Env) -> np.ndarray:
+    """The screen a pixel preset's screen wrapper kept last (its ``last_screen``), for ``EnvFamily.screen``."""
+    return env.get_wrapper_attr("last_screen")
 
 
 @dataclass(frozen=True)

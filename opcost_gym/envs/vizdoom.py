@@ -18,10 +18,9 @@ import numpy as np
 from gymnasium import spaces
 
 from opcost_gym.envs import check_counts
-from opcost_gym.envs.family import EnvFamily
-from opcost_gym.views import block_mean
+from opcost_gym.envs.family import EnvFamily, last_screen
 from opcost_gym.pathways import Pathway
-from opcost_gym.views import Downscale
+from opcost_gym.views import Downscale, block_mean
 from opcost_gym.wrappers import OpCostWrapper
 
 __all__ = ["DownscaleScreen", "ScaleGameVariables", "defend_center", "monsters_on_screen", "screen_facts", "FAMILY", "GLANCE_PATHWAYS",
@@ -155,6 +154,6 @@ FAMILY = EnvFamily(
     "vizdoom",
     facts=screen_facts,
     trace_kwargs={"labels": True},
-    screen=lambda env: env.get_wrapper_attr("last_screen"),
+    screen=last_screen,
     figure_facts=("monsters_in_view",),
 )

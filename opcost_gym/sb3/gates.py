@@ -251,9 +251,7 @@ def _sample_action(policy: OpCostPolicy, latent: th.Tensor, rng: np.random.Gener
         actor = policy.actor_distribution(latent)
         low, high = policy.action_space.low[1:], policy.action_space.high[1:]
         return np.clip(rng.normal(actor.mean[0].numpy(), actor.stddev[0].numpy()), low, high).astype(np.float32)
-    dims = list(policy.action_space.nvec[1:])
-    logits = th.split(policy.actor_net(latent), dims, dim=1)
-    return np.array([rng.choice(n, p=_probs(l)) for n, l in zip(dims, logits)])
+    return np.array([rng.choice(logits.shape[1], p=_probs(logits)) for logits in policy.actor_logits(latent)])
 
 
 def _probs(logits: th.Tensor) -> np.ndarray:

@@ -385,22 +385,23 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         gate = Categorical(logits=self.gate_net(latent), validate_args=False)
         return GatedActions(gate, self.actor_distribution(latent))
 
+    def actor_logits(self, latent: th.Tensor) -> tuple[th.Tensor, ...]:
+        """The actor's logits from ``latent``, one tensor per env action dimension (discrete actions)."""
+        return th.split(self.actor_net(latent), [int(n) for n in self.action_space.nvec[1:]], dim=1)
+
     def actor_distribution(self, latent: th.Tensor) -> list[Categorical] | Normal:
         """The actor's heads from ``latent``: a categorical per env action dimension, or a diagonal Gaussian."""
-        out = self.actor_net(latent)
         if self.continuous:
-            return Normal(out, self.log_std.exp().expand_as(out), validate_args=False)
-        return [Categorical(logits=split, validate_args=False)
-                for split in th.split(out, [int(n) for n in self.action_space.nvec[1:]], dim=1)]
+            means = self.actor_net(latent)
+            return Normal(means, self.log_std.exp().expand_as(means), validate_args=False)
+        return [Categorical(logits=logits, validate_args=False) for logits in self.actor_logits(latent)]
 
     def actor_kl(self, latent: th.Tensor, other: th.Tensor) -> th.Tensor:
         """Per row, the KL of the actor's distribution from ``other`` against its distribution from ``latent``."""
         if self.continuous:
             return kl_divergence(self.actor_distribution(latent), self.actor_distribution(other)).sum(dim=1)
-        dims = [int(n) for n in self.action_space.nvec[1:]]
         total = th.zeros(len(latent))
-        for p_logits, q_logits in zip(th.split(self.actor_net(latent), dims, dim=1),
-                                      th.split(self.actor_net(other), dims, dim=1)):
+        for p_logits, q_logits in zip(self.actor_logits(latent), self.actor_logits(other)):
             log_p, log_q = th.log_softmax(p_logits, dim=1), th.log_softmax(q_logits, dim=1)
             total += (log_p.exp() * (log_p - log_q)).sum(dim=1)
         return total
