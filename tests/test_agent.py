@@ -689,6 +689,20 @@ def test_constrained_lam_with_a_proportional_term_is_a_pi_controller():
     assert (restored.lam, restored.integral) == (0.0, pytest.approx(0.19))
 
 
+def test_a_ramped_budget_raises_its_target_from_zero_and_leaves_lam_to_the_controller():
+    env = charge_vec_env()
+    schedule = constrained(env, target_prediction=0.6, lam=0.2, lam_kp=0.0, ramp_steps=100)
+    schedule.num_timesteps = 25
+    assert schedule.current_target() == pytest.approx(0.15) and schedule.current_lam() == 0.2
+    feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.05}}] * 2)  # error 0.1 against the ramped target
+    assert schedule.lam == pytest.approx(0.2 + 0.1 * 0.1)
+    assert schedule.model.logger.values["opcost/constraint_target"] == pytest.approx(0.15)
+    schedule.num_timesteps = 400  # past the ramp: the full target
+    feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.05}}] * 2)
+    assert schedule.lam == pytest.approx(0.21 + 0.1 * 0.55) and schedule.current_target() == 0.6
+    assert env.env_method("get_wrapper_attr", "lam") == [pytest.approx(0.265)]
+
+
 def test_constrained_lam_grows_while_the_success_floor_holds_and_never_goes_negative():
     env = charge_vec_env()
     schedule = constrained(env, min_success=0.8, lam_kp=0.0)
@@ -731,6 +745,7 @@ def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
         ({"min_return": float("nan")}, "min_return must be a finite float, actual value: nan"),
         ({"target_prediction": 0.5, "lam_lr": 0.0}, "lam_lr must be a finite float > 0"),
         ({"target_prediction": 0.5, "lam_kp": -0.1}, "lam_kp must be a finite float >= 0"),
+        ({"min_success": 0.9, "ramp_steps": 100}, "ramp_steps raises a target_prediction; it does not apply to min_success"),
     ],
 )
 def test_constrained_lam_bad_input(kwargs, message):

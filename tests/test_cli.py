@@ -237,8 +237,8 @@ def parameters_at_updates(monkeypatch) -> list[dict]:
 
 @pytest.mark.parametrize(
     "schedule",  # on this machine the bonus came on at step 8, 130 and 8
-    [[*RAMPED, "--bonus-window", 2], [*RAMPED, "--bonus-window", 12], TUNED],
-    ids=["ramped-on-early", "ramped-on-after-the-checkpoint", "tuned"],
+    [[*RAMPED, "--bonus-window", 2], [*RAMPED, "--bonus-window", 12], TUNED, [*TUNED, "--bonus-ramp", 100]],
+    ids=["ramped-on-early", "ramped-on-after-the-checkpoint", "tuned", "tuned-to-a-ramped-budget"],
 )
 def test_a_resumed_run_makes_the_updates_of_an_uninterrupted_one(tmp_path, monkeypatch, schedule):
     args = [ENV, "--steps", 160, "--checkpoint-every", 64, *TINY, *schedule]
@@ -690,7 +690,7 @@ def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
         (("--target-prediction", 0.5, "--min-success", 0.9), "set at most one of ('target_prediction', 'min_success', 'min_return')"),
         (("--target-prediction", 1.5), "target_prediction must be a rate in (0, 1), actual value: 1.5"),
         (("--min-success", 0), "min_success must be a rate in (0, 1), actual value: 0"),
-        (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp does not apply when lam is tuned by dual ascent"),
+        (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp ramps lam or a target_prediction in; it does not apply to min_success"),
         (("--target-prediction", 0.5, "--lam-lr", 0), "lam_lr must be a finite number > 0, actual value: 0"),
         (("--target-prediction", 0.5, "--lam-kp", -1), "lam_kp must be a finite number >= 0, actual value: -1.0"),
     ],

@@ -98,11 +98,14 @@ ATARI = "OpCost-ALE-Breakout-v5"
 SHORT = ["--env-kwargs", '{"max_steps": 40}']
 
 
-def test_atari_trains_with_opcost_ppo_and_evaluates_with_video_and_the_mean_frames(tmp_path):
+def test_atari_trains_on_with_until_evaluates_with_video_and_the_mean_frames(tmp_path):
     run = tmp_path / "breakout"
-    result = invoke("train", ATARI, "--steps", 128, "--n-envs", 2, "--n-steps", 32, "--batch-size", 64,
+    result = invoke("train", ATARI, "--steps", 64, "--n-envs", 2, "--n-steps", 32, "--batch-size", 64,
                     "--hidden-size", 16, *SHORT, "--out", run)
     assert result.exit_code == 0, result.output
+    result = invoke("train", "--resume", run, "--until", 128)  # the checkpoint's screen space, channels first
+    assert result.exit_code == 0, result.output
+    assert OpCostPPO.load(run / "model.zip").num_timesteps == 128
     result = invoke("eval", run, "--episodes", 1, "--video", 1, "--video-format", "gif")
     assert result.exit_code == 0, result.output
     frames = np.load(run / "frames.npz")

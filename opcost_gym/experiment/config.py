@@ -67,7 +67,7 @@ class TrainConfig:
     bonus_window: int = 100
     """Episodes averaged for ``bonus_after`` and ``curriculum_after``."""
     bonus_ramp: int = 0
-    """Env steps over which ``lam`` rises once switched on."""
+    """Env steps over which ``lam``, or under ``target_prediction`` the budget, rises from 0 once switched on."""
     target_prediction: float | None = None
     """Tune ``lam`` by dual ascent, once switched on, until the prediction rate settles here (an
     energy budget in (0, 1): ``lam`` stays 0 where the agent predicts more already)."""
@@ -218,8 +218,8 @@ class TrainConfig:
                 and self.random_gate is None):
             raise ValueError("a fork trades off from its first step: give --lam > 0, a constraint "
                              "(--target-prediction, --min-success, --min-return), --random-gate or --gate foreseen")
-        if constraints and self.bonus_ramp:
-            raise ValueError("bonus_ramp does not apply when lam is tuned by dual ascent; leave it at 0")
+        if self.bonus_ramp and constraints and constraints != ["target_prediction"]:
+            raise ValueError(f"bonus_ramp ramps lam or a target_prediction in; it does not apply to {constraints[0]}")
         if self.gate not in GATES:
             raise ValueError(f"gate must be one of {GATES}, actual value: {self.gate!r}")
         if self.gate == "foreseen":

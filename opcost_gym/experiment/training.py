@@ -22,6 +22,7 @@ from typing import Any
 
 import torch as th
 from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
@@ -88,12 +89,13 @@ def use_threads(threads: int | None = None) -> int:
 def load_model(run: Path | RunFolder, device: str = "cpu"):
     """The trained model of a run: ``model.zip``, or the latest checkpoint of an unfinished run; with
     its ``gate.pt`` where a ``ForeseenErrorGate`` chooses its pathways. The policy is built for the
-    observation space the run's env declares now (a model saved before an env declared its true
-    bounds gets the encoder those bounds choose)."""
+    observation space the run's env declares now, as SB3 wraps it for training (screens channel
+    first), so a model saved before an env declared its true bounds gets the encoder those bounds
+    choose."""
     run = run if isinstance(run, RunFolder) else RunFolder(run)
     config = run.read_config()
     path = run.trained_model_file()
-    env = make_env(config)
+    env = BaseAlgorithm._wrap_env(DummyVecEnv([lambda: make_env(config)]), monitor_wrapper=False)
     observation_space = env.observation_space
     env.close()
     try:
@@ -255,7 +257,8 @@ def _schedule(config: TrainConfig) -> BonusSchedule:
         return BonusSchedule(0.0, **common)
     constraints = {name: getattr(config, name) for name in CONSTRAINTS if getattr(config, name) is not None}
     if constraints:
-        return ConstrainedLam(**constraints, lam_lr=config.lam_lr, lam_kp=config.lam_kp, lam=config.lam, **common)
+        return ConstrainedLam(**constraints, lam_lr=config.lam_lr, lam_kp=config.lam_kp, lam=config.lam,
+                              ramp_steps=config.bonus_ramp, **common)
     return BonusSchedule(config.lam, ramp_steps=config.bonus_ramp, **common)
 
 

@@ -227,7 +227,9 @@ class ConstrainedLam(BonusSchedule):
       a success flag.
 
     ``lam`` starts at ``lam`` when the schedule switches on, moves once per rollout (once a full window
-    of episodes has ended since the switch) and never goes below 0. ``lam_kp`` adds a proportional
+    of episodes has ended since the switch) and never goes below 0. ``ramp_steps`` raises a budget's
+    target linearly from 0 to ``target_prediction`` over that many env steps after the switch, so
+    that the actor learns on predicted latents while the gate's rate grows. ``lam_kp`` adds a proportional
     term (a PI controller, as in PID Lagrangian methods): ``lam = max(0, integral + lam_kp * error)``,
     where ``integral`` is the dual ascent above, which damps the overshoot of a gate that responds
     late; by default ``lam_kp = 0.5``. It needs a cost form where a larger ``lam`` makes observing
@@ -247,10 +249,12 @@ class ConstrainedLam(BonusSchedule):
         lam: float = 0.0,
         after_success: float | None = 0.8,
         window: int = 100,
+        ramp_steps: int = 0,
         metric: str = "success",
         verbose: int = 0,
     ):
-        super().__init__(lam, after_success=after_success, window=window, metric=metric, verbose=verbose)
+        super().__init__(lam, after_success=after_success, window=window, ramp_steps=ramp_steps, metric=metric,
+                         verbose=verbose)
         given = {name: value for name, value in zip(CONSTRAINTS, (target_prediction, min_success, min_return))
                  if value is not None}
         if len(given) != 1:
@@ -260,6 +264,8 @@ class ConstrainedLam(BonusSchedule):
             raise ValueError(f"min_return must be a finite float, actual value: {self.target!r}")
         if self.constraint != "min_return" and not 0 < self.target < 1:
             raise ValueError(f"{self.constraint} must be a rate in (0, 1), actual value: {self.target!r}")
+        if self.ramp_steps and self.constraint != "target_prediction":
+            raise ValueError(f"ramp_steps raises a target_prediction; it does not apply to {self.constraint}")
         if not np.isfinite(lam_lr) or lam_lr <= 0:
             raise ValueError(f"lam_lr must be a finite float > 0, actual value: {lam_lr!r}")
         if not np.isfinite(lam_kp) or lam_kp < 0:
@@ -271,6 +277,15 @@ class ConstrainedLam(BonusSchedule):
 
     def trades_off(self) -> bool:
         return True
+
+    def current_lam(self) -> float:
+        return 0.0 if self.switched_at is None else self.lam
+
+    def current_target(self) -> float:
+        """The constraint's target now: ``target_prediction`` ramped in over ``ramp_steps``."""
+        if self.ramp_steps == 0 or self.switched_at is None:
+            return self.target
+        return self.target * min(1.0, (self.num_timesteps - self.switched_at) / self.ramp_steps)
 
     def _on_training_start(self) -> None:
         forms = set(self.training_env.env_method("get_wrapper_attr", "cost_form"))
@@ -302,15 +317,16 @@ class ConstrainedLam(BonusSchedule):
         if self.switched_at is None or len(self.measured) < self.measured.maxlen:
             return
         measured = float(np.mean(self.measured))
+        target = self.current_target()
         if self.constraint == "target_prediction":
-            error = self.target - measured
+            error = target - measured
         else:
             error = (measured - self.target) / max(abs(self.target), 1.0)
         self.integral = max(0.0, self.integral + self.lam_lr * error)
         self.lam = max(0.0, self.integral + self.lam_kp * error)
         self._apply()
         self.logger.record("opcost/constraint", measured)
-        self.logger.record("opcost/constraint_target", self.target)
+        self.logger.record("opcost/constraint_target", target)
 
     def state(self) -> dict[str, Any]:
         return {**super().state(), "lam": self.lam, "integral": self.integral, "measured": list(self.measured)}
