@@ -29,7 +29,7 @@ app = typer.Typer(
 
 DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 DEMO_FORKS = {"target_prediction0.5": {"target_prediction": 0.5}, "min_success0.9": {"min_success": 0.9}}
-JSON_FIELDS = {"env_kwargs": dict, "curriculum": list, "pixel_channels": list}
+JSON_FIELDS = {"env_kwargs": dict, "curriculum": list, "pixel_channels": list, "random_pathways": (list, type(None))}
 FLAGS = {"fork_from": "--from"}
 
 
@@ -115,7 +115,7 @@ def _config(env_id: str, **options):
             try:
                 options[name] = json.loads(text)
             except ValueError:
-                options[name] = None
+                options[name] = ValueError
             if not isinstance(options[name], kind):
                 flag = "--" + name.replace("_", "-")
                 raise ValueError(f"{flag} must be a JSON {'object' if kind is dict else 'list'}, actual value: {text!r}")

@@ -403,8 +403,10 @@ def _augment_action_space(inner: spaces.Space, n_pathways: int) -> spaces.Space:
 
 class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """Replaces the pathway of every action of an ``OpCostWrapper`` env by a random draw: the first
-    predicting pathway with probability ``predict_probability``, else the first observing one. The
-    agent's own gate choice is ignored; its env action is kept. Draws come from ``self.np_random``.
+    predicting pathway with probability ``predict_probability``, else the first observing one; or,
+    with ``probabilities`` instead, pathway ``i`` with probability ``probabilities[i]`` (e.g.
+    ``[0.5, 0.5, 0.0]`` observes through two views at random and never predicts). The agent's own
+    gate choice is ignored; its env action is kept. Draws come from ``self.np_random``.
 
     Examples:
         >>> import gymnasium as gym
@@ -414,21 +416,36 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         False
     """
 
-    def __init__(self, env: gym.Env, predict_probability: float):
-        gym.utils.RecordConstructorArgs.__init__(self, predict_probability=predict_probability)
+    def __init__(self, env: gym.Env, predict_probability: float | None = None, *,
+                 probabilities: Sequence[float] | None = None):
+        gym.utils.RecordConstructorArgs.__init__(self, predict_probability=predict_probability,
+                                                 probabilities=probabilities)
         gym.ActionWrapper.__init__(self, env)
-        if not 0.0 <= predict_probability <= 1.0:
-            raise ValueError(f"predict_probability must lie in [0, 1], actual value: {predict_probability!r}")
         space = env.action_space
         if not (isinstance(space, spaces.MultiDiscrete) or isinstance(space, spaces.Box) and len(space.shape) == 1):
             raise TypeError(f"RandomGate needs an OpCostWrapper with a MultiDiscrete action space, or the Box of "
                             f"action_layout='box', actual: {space}")
         pathways = env.get_wrapper_attr("pathways")
-        self._predict_op = first_predicting(pathways, "RandomGate")
-        self.predict_probability = float(predict_probability)
-        self._observe_op = first_observing(pathways)
+        if (predict_probability is None) == (probabilities is None):
+            raise ValueError("give RandomGate one of predict_probability and probabilities")
+        if probabilities is None:
+            if not 0.0 <= predict_probability <= 1.0:
+                raise ValueError(f"predict_probability must lie in [0, 1], actual value: {predict_probability!r}")
+            # predict where a uniform draw falls below predict_probability
+            self._ops = [first_predicting(pathways, "RandomGate"), first_observing(pathways)]
+            cumulative = [float(predict_probability), 1.0]
+        else:
+            given = np.asarray(probabilities, dtype=float)
+            if given.shape != (len(pathways),) or (given < 0).any() or not np.isclose(given.sum(), 1.0):
+                raise ValueError(f"probabilities must give each of the {len(pathways)} pathways a probability, "
+                                 f"summing to 1, actual value: {list(probabilities)!r}")
+            self._ops = list(range(len(pathways)))
+            cumulative = list(np.cumsum(given[:-1])) + [1.0]
+        self._cumulative = np.asarray(cumulative)
+        self.predict_probability = float(sum(np.diff(self._cumulative, prepend=0.0)[i]
+                                             for i, op in enumerate(self._ops) if not pathways[op].observes))
 
     def action(self, action):
         action = np.array(action)
-        action[0] = self._predict_op if self.np_random.random() < self.predict_probability else self._observe_op
+        action[0] = self._ops[int(np.searchsorted(self._cumulative, self.np_random.random(), side="right"))]
         return action

@@ -322,6 +322,10 @@ def test_curriculum_stages_override_the_env_kwargs():
         (("train", ENV, "--bonus-after", 2), "bonus_after must be a success rate in [0, 1]"),
         (("train", ENV, "--env-kwargs", "[1]"), "--env-kwargs must be a JSON object, actual value: '[1]'"),
         (("train", ENV, "--pixel-channels", "16"), "--pixel-channels must be a JSON list, actual value: '16'"),
+        (("train", ENV, "--random-pathways", "0.5"), "--random-pathways must be a JSON list, actual value: '0.5'"),
+        (("train", ENV, "--random-pathways", "[0.5, 0.5, 0]", "--out", "no/run"),
+         "random_pathways: probabilities must give each of the 2 pathways a probability, summing to 1"),
+        (("train", ENV, "--random-pathways", "[0.5, 0.5]", "--random-gate", 0.5), "set at most one of random_gate and random_pathways"),
         (("train", ENV, "--env-kwargs", "{size: 5}"), "--env-kwargs must be a JSON object, actual value: '{size: 5}'"),
         (("train", ENV, "--n-steps", 64, "--batch-size", 100), "batch_size must be a multiple of n_steps (64) or divide it"),
         (("train", ENV, "--threads", 0), "greater than or equal to 1"),
@@ -666,12 +670,13 @@ def test_every_config_field_is_an_option_of_train_and_sweep():
 def test_options_reach_the_config(tmp_path):
     run = tmp_path / "run"
     result = invoke("train", ENV, "--steps", 32, *TINY, "--gate-ent-coef", 0.07, "--asynchronous", "--k", 3,
-                    "--update-rule", "fused", "--env-kwargs", '{"n_obstacles": 2}', "--random-gate", 0.5, "--out", run)
+                    "--update-rule", "fused", "--env-kwargs", '{"n_obstacles": 2}', "--random-pathways", "[0.5, 0.5]",
+                    "--out", run)
     assert result.exit_code == 0, result.output
     config = json.loads((run / "config.json").read_text())["config"]
     assert config == {**TrainConfig(ENV).to_json(), "steps": 32, "n_envs": 2, "n_steps": 16, "hidden_size": 16,
                       "batch_size": 32, "gate_ent_coef": 0.07, "asynchronous": True, "k": 3, "update_rule": "fused",
-                      "env_kwargs": {"n_obstacles": 2}, "random_gate": 0.5}
+                      "env_kwargs": {"n_obstacles": 2}, "random_pathways": [0.5, 0.5]}
 
 
 def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
@@ -806,7 +811,7 @@ BAD_VALUES = {
     "lam_lr": 0, "lam_kp": -1, "k": 0, "cost_form": "free", "env_kwargs": "[]", "n_steps": 0, "batch_size": 0,
     "n_epochs": 0, "learning_rate": -1, "gamma": 0, "ent_coef": -0.1, "gate_ent_coef": "nan", "prediction_coef": -1,
     "prediction_horizon": 0, "gate_start_observe": 1.0, "hidden_size": 0, "pixel_channels": "[1, 2]",
-    "pixel_dtype": "int8", "update_rule": "sum", "checkpoint_every": 0, "random_gate": 2, "curriculum": "{}",
+    "pixel_dtype": "int8", "update_rule": "sum", "checkpoint_every": 0, "random_gate": 2, "random_pathways": "[1, 1]", "curriculum": "{}",
     "curriculum_after": 2, "fork_from": "no/such/run", "gate": "oracle",
 }
 ANY_VALUE = {"env_id", "seed", "subprocess_envs", "asynchronous", "hold_gate"}

@@ -302,6 +302,43 @@ def test_random_gate_overrides_the_pathway():
         RandomGate(OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,)))), 0.5)
 
 
+THREE_PATHWAYS = [Pathway("observe", 1, 4.0, True), Pathway("glance", 1, 2.0, True), Pathway("predict", 1, 1.0, False)]
+
+
+def test_random_gate_draws_each_pathway_with_its_probability():
+    from opcost_gym import RandomGate
+
+    env = RandomGate(OpCostWrapper(TickEnv(), pathways=THREE_PATHWAYS), probabilities=[0.5, 0.5, 0.0])
+    env.reset(seed=0)
+    ops = [env.step([2, 1])[4]["op"] for _ in range(400)]
+    assert set(ops) == {0, 1} and 0.45 < ops.count(1) / 400 < 0.55 and env.predict_probability == 0.0
+    env = RandomGate(OpCostWrapper(TickEnv(), pathways=THREE_PATHWAYS), probabilities=[0.2, 0.3, 0.5])
+    env.reset(seed=0)
+    counts = np.bincount([env.step([0, 1])[4]["op"] for _ in range(2000)], minlength=3) / 2000
+    assert np.allclose(counts, [0.2, 0.3, 0.5], atol=0.03) and env.predict_probability == pytest.approx(0.5)
+    cartpole = RandomGate(OpCostWrapper(gym.make("CartPole-v1"), pathways=THREE_PATHWAYS), probabilities=[0.2, 0.3, 0.5])
+    assert gym.make(cartpole.spec).get_wrapper_attr("predict_probability") == pytest.approx(0.5)
+    check_env(cartpole, skip_render_check=True)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"probabilities": [0.5, 0.5]}, r"probabilities must give each of the 3 pathways a probability, summing to 1, "
+                                        r"actual value: \[0.5, 0.5\]"),
+        ({"probabilities": [0.7, 0.7, -0.4]}, "summing to 1"),
+        ({"probabilities": [0.5, 0.4, 0.0]}, "summing to 1"),
+        ({}, "^give RandomGate one of predict_probability and probabilities$"),
+        ({"predict_probability": 0.5, "probabilities": [0.5, 0.5, 0.0]}, "^give RandomGate one of"),
+    ],
+)
+def test_random_gate_bad_probabilities(kwargs, message):
+    from opcost_gym import RandomGate
+
+    with pytest.raises(ValueError, match=message):
+        RandomGate(OpCostWrapper(TickEnv(), pathways=THREE_PATHWAYS), **kwargs)
+
+
 @pytest.mark.parametrize("probability, observed", [(0.0, True), (1.0, False)])
 def test_random_gate_at_the_ends_of_its_range(probability, observed):
     from opcost_gym import RandomGate

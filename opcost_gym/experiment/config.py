@@ -132,6 +132,9 @@ class TrainConfig:
     """Env steps between checkpoints; a killed run loses at most this many."""
     random_gate: float | None = None
     """Baseline: ignore the gate and predict with this probability (observational dropout)."""
+    random_pathways: list[float] | None = None
+    """Ignore the gate and draw each step's pathway with these probabilities, one per pathway (e.g.
+    ``[0.5, 0.5, 0]``: a base that trains the encoders of two views and never predicts)."""
     curriculum: list[dict[str, Any]] = field(default_factory=list)
     """Stages before the run's env: ``env_kwargs`` overrides (e.g. ``{"n_rooms": 2}``), each trained
     until the mean ``bonus_metric`` of ``bonus_window`` episodes reaches ``curriculum_after``."""
@@ -193,6 +196,8 @@ class TrainConfig:
             raise ValueError(f"gate_start_observe must be a probability in (0, 1), actual value: {self.gate_start_observe!r}")
         if self.random_gate is not None and not 0 <= self.random_gate <= 1:
             raise ValueError(f"random_gate must be a probability in [0, 1], actual value: {self.random_gate!r}")
+        if self.random_gate is not None and self.random_pathways is not None:
+            raise ValueError("set at most one of random_gate and random_pathways")
         if not isinstance(self.curriculum, list) or not all(isinstance(stage, dict) for stage in self.curriculum):
             raise ValueError(f"curriculum must be a list of env_kwargs dicts, actual value: {self.curriculum!r}")
         if not isinstance(self.curriculum_after, (int, float)) or not math.isfinite(self.curriculum_after):
@@ -215,7 +220,7 @@ class TrainConfig:
         if self.fork_from is not None and self.curriculum:
             raise ValueError("a fork starts from a solved run: it takes no curriculum")
         if (self.fork_from is not None and self.lam == 0 and not constraints and self.gate == "learned"
-                and self.random_gate is None):
+                and self.random_gate is None and self.random_pathways is None):
             raise ValueError("a fork trades off from its first step: give --lam > 0, a constraint "
                              "(--target-prediction, --min-success, --min-return), --random-gate or --gate foreseen")
         if self.bonus_ramp and constraints and constraints != ["target_prediction"]:
@@ -226,8 +231,8 @@ class TrainConfig:
             if self.algo != "opcost-ppo" or self.fork_from is None or self.target_prediction is None:
                 raise ValueError("gate 'foreseen' needs algo 'opcost-ppo', a base to fork (--from) and "
                                  "--target-prediction, the rate it predicts at")
-            if self.asynchronous or self.random_gate is not None:
-                raise ValueError("gate 'foreseen' needs synchronous pathways and no random_gate")
+            if self.asynchronous or self.random_gate is not None or self.random_pathways is not None:
+                raise ValueError("gate 'foreseen' needs synchronous pathways and no random_gate or random_pathways")
         if self.bonus_ramp < 0:
             raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
 
@@ -261,17 +266,26 @@ def check_envs(config: TrainConfig) -> None:
     ``curriculum`` the env does not take fail before the run starts: ``ValueError`` naming them."""
     for stage in config.stages():
         try:
-            make_env(stage).close()
+            env = make_env(stage, random_gate=False)
         except (TypeError, ValueError) as error:
             cause = str(error).split(" was raised from the environment creator")[0]  # gymnasium's context
             raise ValueError(f"env_kwargs {json.dumps(stage.env_kwargs)} do not fit {config.env_id}: {cause}") from None
+        try:
+            if config.random_pathways is not None:
+                RandomGate(env, probabilities=config.random_pathways)
+        except ValueError as error:
+            raise ValueError(f"random_pathways: {error}") from None
+        finally:
+            env.close()
 
 
 def make_env(config: TrainConfig, random_gate: bool = True, **overrides) -> gym.Env:
     """One env of the run (``overrides`` go to ``opcost_gym.make``, e.g. ``render_mode``), with the run's
     ``RandomGate`` unless ``random_gate`` is False (for another gate to choose)."""
     env = opcost_gym.make(config.env_id, **config.wrapper_kwargs(), **config.env_kwargs, **overrides)
-    return env if config.random_gate is None or not random_gate else RandomGate(env, config.random_gate)
+    if not random_gate or config.random_gate is None and config.random_pathways is None:
+        return env
+    return RandomGate(env, config.random_gate, probabilities=config.random_pathways)
 
 
 def package_versions() -> dict[str, str]:
