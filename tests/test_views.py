@@ -152,3 +152,18 @@ def test_the_metrics_log_how_often_each_of_three_pathways_ran(tmp_path):
     shares = [float(row[f"opcost/pathway_share/{name}"]) for name in ("observe", "glance", "predict")]
     assert abs(sum(shares) - 1) < 1e-9 and all(0 < share < 1 for share in shares)
     assert abs(shares[2] - float(row["opcost/prediction_rate"])) < 1e-9
+
+
+def test_measured_energies_count_each_pathways_multiply_adds_against_the_predictors():
+    from opcost_gym.sb3.costs import measured_energies
+    from tests.envs import TickEnv
+
+    # encoder: 2 -> 64 -> 16; predictor: a GRU cell of 16 on prev_action (3) and op (2) one-hot
+    encoder, predictor = 2 * (2 * 64 + 64 * 16), 6 * 16 * (5 + 16)
+    energies = measured_energies(OpCostWrapper(TickEnv()), hidden_size=16)
+    assert energies == {"observe": pytest.approx(encoder / predictor), "predict": 1.0}
+    glance = measured_energies(opcost_gym.make("OpCost-Vizdoom-DefendCenter-Glance-v1"))
+    assert list(glance) == ["observe", "glance", "predict"] and glance["predict"] == 1.0
+    assert glance["observe"] > 4 * glance["glance"] > 4  # the full screen's CNN against the 30x40 grey one
+    with pytest.raises(ValueError, match="^measured_energies needs a predicting pathway"):
+        measured_energies(OpCostWrapper(TickEnv(), pathways=[Pathway("a", 1, 1.0, True), Pathway("b", 1, 2.0, True)]))

@@ -72,7 +72,7 @@ class ScaleGameVariables(gym.ObservationWrapper, gym.utils.RecordConstructorArgs
         return {**observation, "gamevariables": observation["gamevariables"] / self.full}
 
 
-GLANCE_PATHWAYS = (  # energies from the encoders' measured cost: the glance's CNN a fifth of the full one's time
+GLANCE_PATHWAYS = (  # measured_energies: observe 83, glance 13, predict 1 in multiply-adds; here the glance a quarter
     Pathway("observe", 1, 8.0, True),
     Pathway("glance", 1, 2.0, True, view=Downscale(2, grey=True, key="screen")),
     Pathway("predict", 1, 1.0, False),

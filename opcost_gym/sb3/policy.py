@@ -341,13 +341,16 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         for pathway, keys in enumerate(self.pathway_keys):
             if not keys:
                 continue
-            encoder = self.encoder if keys == self.encoder_keys else self.view_encoders[keys[0]]
             ran = observed_rows[ops == pathway]
             if len(ran):
-                z[ran] = encoder({key: obs[key][ran] for key in keys})
+                z[ran] = self.encoder_of(keys)({key: obs[key][ran] for key in keys})
             if count:
                 self.encoder_calls_by_pathway[pathway] += len(ran)
         return z
+
+    def encoder_of(self, keys: Sequence[str]) -> nn.Module:
+        """The encoder of the view a pathway delivers into ``keys`` (``pathway_keys``' entry)."""
+        return self.encoder if list(keys) == self.encoder_keys else self.view_encoders[keys[0]]
 
     def _prediction_loss(self, predicted: th.Tensor, encoded: th.Tensor, cell_input: th.Tensor, targets: th.Tensor,
                          n_seq: int) -> th.Tensor:
