@@ -203,6 +203,21 @@ def test_prediction_loss_compares_the_predictor_with_the_encoding():
     th.testing.assert_close(loss, ((predicted - z[1:]) ** 2).mean())
 
 
+@pytest.mark.parametrize("detach_critics", [False, True])
+def test_detached_critics_leave_the_encoder_and_predictor_to_the_actor(detach_critics, tmp_path):
+    policy = make_policy(detach_critics=detach_critics)
+    obs = batch([1, 0], [0, 2])
+    actions = th.tensor([[0, 1], [1, 2]])
+    outputs = policy.evaluate_streams(obs, actions, th.zeros(1, 1, 8), th.tensor([1.0, 0.0]))
+    (outputs.gate_values.sum() + outputs.ext_values.sum()).backward()
+    shaped = [p.grad is not None and p.grad.abs().sum() > 0 for p in [*policy.encoder.parameters(), *policy.predictor.parameters()]]
+    assert any(shaped) != detach_critics
+    assert policy.ext_value_net[0].weight.grad.abs().sum() > 0  # the heads still learn
+    model = OpCostPPO(OpCostPolicy, tick_vec_env(), policy_kwargs=dict(hidden_size=8, detach_critics=True), **SMALL)
+    model.save(tmp_path / "model.zip")
+    assert OpCostPPO.load(tmp_path / "model.zip").policy.detach_critics
+
+
 @pytest.mark.parametrize("algo", [RecurrentPPO, OpCostPPO])
 def test_encoder_calls_equal_observed_rows_in_a_rollout(algo):
     free_gate = {"hold_gate": False} if algo is OpCostPPO else {}

@@ -111,6 +111,8 @@ class TrainConfig:
     prediction_horizon: int = 1
     """Steps over which the latent-prediction loss rolls the predictor on its own predictions from each
     encoding (1: one step ahead), so that it holds over runs of predicted steps."""
+    detach_critics: bool = False
+    """Stop the value heads' gradient into the latent (as stock PPO's separate actor and critic)."""
     gate_start_observe: float | None = None
     """Probability with which the gate observes when it starts choosing, set through its head's bias
     at the start of a run (meant for an untrained gate: a new one, or a fork of a held base);

@@ -291,7 +291,7 @@ def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
         seed=config.seed,
         device="cpu",
         policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule,
-                           prediction_horizon=config.prediction_horizon,
+                           prediction_horizon=config.prediction_horizon, detach_critics=config.detach_critics,
                            encoder_kwargs={"pixel_channels": tuple(config.pixel_channels),
                                            "pixel_dtype": config.pixel_dtype}),
     )

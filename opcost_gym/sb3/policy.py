@@ -144,6 +144,10 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         update_rule: ``"replace"`` or ``"fused"``.
         prediction_horizon: Steps over which the latent-prediction loss rolls the predictor on its own
             predictions from each encoding (1: one step ahead).
+        detach_critics: The value heads read the latent with its gradient stopped, so that only the
+            actor, the gate and the prediction loss shape the encoder and predictor, as stock PPO's
+            separate actor and critic networks do (on Pendulum-v1 the shared latent's value
+            gradient unsettled the actor).
         encoder_class: Builds ``phi`` as ``encoder_class(observation_space, keys, hidden_size,
             **encoder_kwargs)``; its ``forward`` takes a dict of the perception keys and returns
             ``(rows, hidden_size)``. Default: ``PerceptionEncoder``.
@@ -162,6 +166,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         net_arch: list[int] | None = None,
         update_rule: str = "replace",
         prediction_horizon: int = 1,
+        detach_critics: bool = False,
         encoder_class: type[nn.Module] = PerceptionEncoder,
         encoder_kwargs: dict[str, Any] | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -196,6 +201,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.net_arch = [64] if net_arch is None else list(net_arch)
         self.update_rule = update_rule
         self.prediction_horizon = prediction_horizon
+        self.detach_critics = bool(detach_critics)
         self.lstm_hidden_state_shape = (1, 1, hidden_size)
 
         self.timing_keys = ["prev_action", "op"] + ([TICKS_KEY] if TICKS_KEY in observation_space.spaces else [])
@@ -255,6 +261,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             net_arch=self.net_arch,
             update_rule=self.update_rule,
             prediction_horizon=self.prediction_horizon,
+            detach_critics=self.detach_critics,
             encoder_class=self.encoder_class,
             encoder_kwargs=self.encoder_kwargs,
             pathway_keys=self.pathway_keys,
@@ -433,7 +440,10 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
     def evaluate_actions(self, obs, actions: th.Tensor, lstm_states: RNNStates, episode_starts: th.Tensor):
         latent, _, _ = self.unroll(obs, lstm_states.pi[0], episode_starts)
         distribution = self._distribution(latent)
-        return self.value_net(latent), distribution.log_prob(actions), distribution.entropy()
+        return self.value_net(self._critic_input(latent)), distribution.log_prob(actions), distribution.entropy()
+
+    def _critic_input(self, latent: th.Tensor) -> th.Tensor:
+        return latent.detach() if self.detach_critics else latent
 
     # ---------------------------------------------------------------- the two streams
     def stream_values(self, obs, hidden: th.Tensor, episode_starts: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -470,9 +480,10 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         distribution = self._distribution(latent)
         gate_log_prob, actor_log_prob = distribution.head_log_probs(actions)
         gate_entropy, actor_entropy = distribution.head_entropies()
+        critic_input = self._critic_input(latent)
         return StreamOutputs(
-            gate_values=self.value_net(latent).flatten(),
-            ext_values=self.ext_value_net(latent).flatten(),
+            gate_values=self.value_net(critic_input).flatten(),
+            ext_values=self.ext_value_net(critic_input).flatten(),
             gate_log_prob=gate_log_prob,
             actor_log_prob=actor_log_prob,
             gate_entropy=gate_entropy,
