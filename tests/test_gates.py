@@ -165,7 +165,7 @@ def test_the_cost_form_defaults_to_the_charge_under_a_constraint_and_refuses_the
     (dict(gate="foreseen", target_prediction=0.5), "^gate 'foreseen' needs algo 'opcost-ppo', a base to fork"),
     (dict(gate="foreseen", fork_from="base"), "^gate 'foreseen' needs algo 'opcost-ppo', a base to fork"),
     (dict(gate="foreseen", fork_from="base", target_prediction=0.5, asynchronous=True),
-     "^gate 'foreseen' needs synchronous pathways and no random_gate$"),
+     "^gate 'foreseen' needs synchronous pathways and no random_gate or random_pathways$"),
 ])
 def test_a_foreseen_gate_config_needs_a_base_and_a_rate(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -213,6 +213,20 @@ def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it
     mtime = cell.eval_file.stat().st_mtime_ns
     gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl"), episodes=2)
     assert cell.eval_file.stat().st_mtime_ns == mtime
+
+
+def test_the_frontier_of_an_env_without_a_success_flag_tabulates_the_return(tmp_path):
+    run = tmp_path / "pendulum"
+    config = TrainConfig("Pendulum-v1", steps=64, n_envs=2, n_steps=32, batch_size=64, hidden_size=8,
+                         env_kwargs={"action_layout": "box"})
+    train(config, run)
+    evaluate(run, episodes=1)
+    result = gate_frontier([run], tmp_path / "frontier", rates=(0.5,), gates=("coin",), episodes=1)
+    played = RunFolder(tmp_path / "frontier" / "coin" / "rate0.5" / run.name).read_eval()
+    assert "success" not in played and played["energy_per_success"] is None
+    assert [row["metric"] for row in result["rows"]] == ["return_ext", "return_ext"]
+    assert result["rows"][1]["per_seed"] == [played["return_ext"]["mean"]]
+    assert "| return | energy per success | return per seed |" in (tmp_path / "frontier" / "frontier.md").read_text()
 
 
 def test_the_frontier_of_a_coin_trained_run_plays_its_own_gate_not_the_coin(tmp_path):

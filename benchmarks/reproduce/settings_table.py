@@ -26,7 +26,7 @@ def row(setting: Path) -> str:
     success = summary["success"]
     energy = "n/a" if summary["energy_per_success"] is None else f"{summary['energy_per_success']:.1f}"
     per_seed = ", ".join(f"{run.name.removeprefix('seed')}: {value:.2f}"
-                         for run, value in zip(runs, summary["per_seed_success"]))
+                         for run, value in zip(runs, summary["per_seed"]))
     return (f"| {setting.parent.name}/{setting.name} | {len(runs)} | {summary['prediction_rate']['mean']:.2f} | "
             f"{success['mean']:.2f} [{interval_text(success)}] · {success['min']:.2f} to {success['max']:.2f} | "
             f"{summary['steps']:.1f} | {energy} | {per_seed} |")

@@ -140,23 +140,26 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_N
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / "frontier.md", _table(rows).encode())
     write_atomic(out / "frontier.json", json.dumps({"rows": rows}, indent=2).encode())
-    frontier(methods, out / "frontier.png", title=title)
+    frontier(methods, out / "frontier.png", metric=rows[0]["metric"], title=title)
     return {"rows": rows}
 
 
 def over_seed_runs(seed_runs: list[Path]) -> dict[str, Any]:
-    """The evaluations of a setting's seed runs: ``over_seeds`` of their prediction rates and success,
-    the mean over seeds of the rate over all steps, of steps an episode and of energy per successful
-    episode (``None`` where a seed lacks it), and each seed's success."""
+    """The evaluations of a setting's seed runs: ``over_seeds`` of their prediction rates and of their
+    ``metric`` (success, or the extrinsic return of an env without a success flag), the mean over seeds
+    of the rate over all steps, of steps an episode and of energy per successful episode (``None``
+    where a seed lacks it), and each seed's ``metric`` (``per_seed``)."""
     reports = [RunFolder(run).read_eval() for run in seed_runs]
     energies = [energy_per_success(report) for report in reports]
+    metric = "success" if all("success" in report for report in reports) else "return_ext"
     return {
         "runs": [str(run) for run in seed_runs],
         "prediction_rate": over_seeds([r["prediction_rate"]["mean"] for r in reports]),
         "prediction_rate_by_steps": (None if any("prediction_rate_by_steps" not in r for r in reports)
                                      else float(np.mean([r["prediction_rate_by_steps"] for r in reports]))),
-        "success": over_seeds([r["success"]["mean"] for r in reports]),
-        "per_seed_success": [r["success"]["mean"] for r in reports],
+        "metric": metric,
+        metric: over_seeds([r[metric]["mean"] for r in reports]),
+        "per_seed": [r[metric]["mean"] for r in reports],
         "steps": float(np.mean([r["steps"]["mean"] for r in reports])),
         "energy_per_success": None if None in energies else float(np.mean(energies)),
     }
@@ -168,16 +171,17 @@ def _rows(methods: dict[str, list[list[Path]]]) -> list[dict[str, Any]]:
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
+    label = "success" if rows[0]["metric"] == "success" else "return"
     lines = ["Each cell: the mean over seeds [95% bootstrap interval] · worst to best seed. Prediction rate: the",
              "episodes' mean, and over all steps (the rate a threshold or a budget holds). Energy per successful",
              "episode: each seed's energy over its successful episodes, averaged over seeds.", "",
-             "| gate | setting | seeds | prediction rate | by steps | success | energy per success | success per seed |",
+             f"| gate | setting | seeds | prediction rate | by steps | {label} | energy per success | {label} per seed |",
              "|---|---|---|---|---|---|---|---|"]
     for row in rows:
-        rate, success = row["prediction_rate"], row["success"]
+        rate, success = row["prediction_rate"], row[row["metric"]]
         interval = "" if success["low"] is None else f" [{success['low']:.2f}, {success['high']:.2f}]"
         energy = "n/a" if row["energy_per_success"] is None else f"{row['energy_per_success']:.1f}"
-        per_seed = ", ".join(f"{value:.2f}" for value in row["per_seed_success"])
+        per_seed = ", ".join(f"{value:.2f}" for value in row["per_seed"])
         by_steps = "n/a" if row["prediction_rate_by_steps"] is None else f"{row['prediction_rate_by_steps']:.2f}"
         lines.append(f"| {row['gate']} | {row['setting']} | {success['seeds']} | {rate['mean']:.2f} | {by_steps} | "
                      f"{success['mean']:.2f}{interval} · {success['min']:.2f} to {success['max']:.2f} | {energy} | "

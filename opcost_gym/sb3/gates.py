@@ -239,7 +239,7 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
                 observed.append(int(op != predict))
                 energy += pathways[op].energy_cost
             steps, predicted = len(observed), len(observed) - sum(observed)
-            results.append({"success": float(info.get("is_success", 0.0)), "return_ext": return_ext, "steps": steps,
+            results.append({"success": float(info["is_success"]) if "is_success" in info else None, "return_ext": return_ext, "steps": steps,
                             "predicted": predicted, "prediction_rate": predicted / steps, "energy": energy,
                             "observed": observed})
     return results
