@@ -635,6 +635,8 @@ def test_wilson_interval_for_the_success_rate():
         ("pixel_channels", [16, 32, 0], "pixel_channels must be a list of 3 integers >= 1"),
         ("pixel_channels", (16, 32, 32), "pixel_channels must be a list of 3 integers >= 1"),
         ("pixel_dtype", "float16", "pixel_dtype must be one of ('float32', 'bfloat16')"),
+        ("sequence_length", 24, "sequence_length must divide n_steps (64) and batch_size (512), actual value: 24"),
+        ("sequence_length", 0, "sequence_length must divide n_steps (64) and batch_size (512), actual value: 0"),
     ],
 )
 def test_train_config_ranges(field, value, message):
@@ -811,7 +813,7 @@ BAD_VALUES = {
     "lam_lr": 0, "lam_kp": -1, "k": 0, "cost_form": "free", "env_kwargs": "[]", "n_steps": 0, "batch_size": 0,
     "n_epochs": 0, "learning_rate": -1, "gamma": 0, "ent_coef": -0.1, "gate_ent_coef": "nan", "prediction_coef": -1,
     "prediction_horizon": 0, "gate_start_observe": 1.0, "hidden_size": 0, "pixel_channels": "[1, 2]",
-    "pixel_dtype": "int8", "update_rule": "sum", "checkpoint_every": 0, "random_gate": 2, "random_pathways": "[1, 1]", "curriculum": "{}",
+    "pixel_dtype": "int8", "update_rule": "sum", "checkpoint_every": 0, "sequence_length": 5, "random_gate": 2, "random_pathways": "[1, 1]", "curriculum": "{}",
     "curriculum_after": 2, "fork_from": "no/such/run", "gate": "oracle",
 }
 ANY_VALUE = {"env_id", "seed", "subprocess_envs", "asynchronous", "hold_gate", "detach_critics"}

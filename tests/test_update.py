@@ -330,10 +330,11 @@ def test_a_held_gate_observes_and_is_not_trained_until_released():
     assert not all(th.equal(model.policy.state_dict()[key], after[key]) for key in after if key.startswith("gate_net"))
 
 
-@pytest.mark.parametrize("n_steps, batch_size, length", [(8, 16, 8), (8, 8, 8), (8, 4, 4)])
-def test_minibatches_are_whole_shuffled_sequences_each_from_its_stored_hidden_state(n_steps, batch_size, length):
+@pytest.mark.parametrize("n_steps, batch_size, length, given",
+                         [(8, 16, 8, None), (8, 8, 8, None), (8, 4, 4, None), (8, 8, 2, 2)])
+def test_minibatches_are_whole_shuffled_sequences_each_from_its_stored_hidden_state(n_steps, batch_size, length, given):
     model = tick_model([OpCostWrapper(TickEnv(terminate_at=3)), OpCostWrapper(TickEnv(terminate_at=5))],
-                       n_steps=n_steps, batch_size=batch_size)
+                       n_steps=n_steps, batch_size=batch_size, sequence_length=given)
     model.n_epochs = 0
     model.learn(2 * n_steps)  # the second rollout starts from hidden states the first left
     buffer = model.rollout_buffer

@@ -113,6 +113,9 @@ class TrainConfig:
     encoding (1: one step ahead), so that it holds over runs of predicted steps."""
     detach_critics: bool = False
     """Stop the value heads' gradient into the latent (as stock PPO's separate actor and critic)."""
+    sequence_length: int | None = None
+    """Steps of each minibatch chunk, which must divide ``n_steps`` and ``batch_size`` (default: the
+    smaller of the two, so a minibatch is one run of one env)."""
     gate_start_observe: float | None = None
     """Probability with which the gate observes when it starts choosing, set through its head's bias
     at the start of a run (meant for an untrained gate: a new one, or a fork of a held base);
@@ -169,7 +172,9 @@ class TrainConfig:
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"{name} must be an integer >= 1, actual value: {getattr(self, name)!r}")
         if self.algo == "opcost-ppo":
-            TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size)
+            TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size, self.sequence_length)
+        elif self.sequence_length is not None:
+            raise ValueError("sequence_length applies to algo 'opcost-ppo' only")
         if not isinstance(self.gamma, (int, float)) or not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be a discount in (0, 1], actual value: {self.gamma!r}")
         overridden = sorted(set(RUN_SET_ENV_KEYS) & {key for stage in [self.env_kwargs, *self.curriculum]

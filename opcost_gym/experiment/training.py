@@ -297,5 +297,5 @@ def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
     )
     if config.algo == "opcost-ppo":
         kwargs.update(gate_ent_coef=config.gate_ent_coef, hold_gate=config.hold_gate,
-                      prediction_coef=config.prediction_coef)
+                      prediction_coef=config.prediction_coef, sequence_length=config.sequence_length)
     return kwargs

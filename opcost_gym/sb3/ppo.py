@@ -79,10 +79,14 @@ class TwoStreamRolloutBuffer(RecurrentDictRolloutBuffer):
     sequence-major, each starting from the hidden state stored at its first step. Episode starts
     inside a chunk reset the state in ``OpCostPolicy.unroll``, so nothing is padded and every row
     counts (``mask`` is all ones). ``sequence_length`` is ``n_steps``, or ``batch_size`` where that is
-    smaller."""
+    smaller, unless given."""
 
     STREAM_ARRAYS = ("ext_rewards", "ext_values", "ext_returns", "ext_advantages", "gate_log_probs", "actor_log_probs",
                      "discounts")
+
+    def __init__(self, *args, sequence_length: int | None = None, **kwargs):
+        self.fixed_sequence_length = sequence_length
+        super().__init__(*args, **kwargs)
 
     def reset(self):
         super().reset()
@@ -111,8 +115,14 @@ class TwoStreamRolloutBuffer(RecurrentDictRolloutBuffer):
             setattr(self, f"{prefix}returns", advantages + values)
 
     @staticmethod
-    def sequence_length(n_steps: int, batch_size: int) -> int:
-        """The chunk length for ``n_steps`` and ``batch_size``; ``ValueError`` unless chunks fill both."""
+    def sequence_length(n_steps: int, batch_size: int, given: int | None = None) -> int:
+        """The chunk length for ``n_steps`` and ``batch_size`` (``given``, or the smaller of the two);
+        ``ValueError`` unless chunks fill both."""
+        if given is not None:
+            if not isinstance(given, int) or given < 1 or n_steps % given or batch_size % given:
+                raise ValueError(f"sequence_length must divide n_steps ({n_steps}) and batch_size ({batch_size}), "
+                                 f"actual value: {given!r}")
+            return given
         length = min(n_steps, batch_size)
         if n_steps % length or batch_size % length:
             raise ValueError(f"batch_size must be a multiple of n_steps ({n_steps}) or divide it, "
@@ -136,7 +146,7 @@ class TwoStreamRolloutBuffer(RecurrentDictRolloutBuffer):
 
     def get(self, batch_size: int | None = None):
         batch_size = batch_size or self.buffer_size * self.n_envs
-        length = self.sequence_length(self.buffer_size, batch_size)
+        length = self.sequence_length(self.buffer_size, batch_size, self.fixed_sequence_length)
         if self._chunks is None or self._chunks["length"] != length:
             self._chunks = {**self._chunked(length), "length": length}
         order = th.as_tensor(np.random.permutation(len(self._chunks["hidden"])))
@@ -263,7 +273,9 @@ class OpCostPPO(RecurrentPPO):
     even coin-flip gate from the start broke base learning on two seeds in five. ``prediction_coef``
     weighs the latent-prediction loss (by default 1 under the replace rule and 0 under the fused
     one, whose cell sees the encoding it would predict; 0 trains the predictor through return only,
-    as the paper does). These defaults are the command line's recipe. ``gate``, where set (e.g. a
+    as the paper does). ``sequence_length`` cuts each env's rollout into chunks of that many steps for
+    the minibatches (by default ``min(n_steps, batch_size)``: a minibatch of 64 is then one run of 64
+    steps of one env; chunks of 8 spread it over eight). These defaults are the command line's recipe. ``gate``, where set (e.g. a
     ``gates.ForeseenErrorGate``), chooses every pathway in place of the gate head, in training and in
     ``predict``, and the gate head is not trained; it is not saved with the model.
     Other arguments are ``RecurrentPPO``'s; pass ``OpCostMetrics()`` to ``learn`` to log the
@@ -277,7 +289,8 @@ class OpCostPPO(RecurrentPPO):
     """
 
     def __init__(self, policy, env, *args, gate_ent_coef: float = 0.05,
-                 prediction_coef: float | None = None, hold_gate: bool = True, **kwargs):
+                 prediction_coef: float | None = None, hold_gate: bool = True, sequence_length: int | None = None,
+                 **kwargs):
         for name, value in (("gate_ent_coef", gate_ent_coef), ("prediction_coef", prediction_coef)):
             if value is not None and (not np.isfinite(value) or value < 0):
                 raise ValueError(f"{name} must be a finite float >= 0, actual value: {value!r}")
@@ -287,6 +300,7 @@ class OpCostPPO(RecurrentPPO):
         self.prediction_coef = prediction_coef
         self.gate_held = bool(hold_gate)
         self.gate = None
+        self.sequence_length = sequence_length
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -303,7 +317,7 @@ class OpCostPPO(RecurrentPPO):
         if self.prediction_coef and self.policy.update_rule != "replace":
             raise ValueError("prediction_coef must be 0 with update_rule='fused': the fused cell sees the encoding it "
                              "predicts")
-        TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size)
+        TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size, self.sequence_length)
         if self.env is not None:  # a loaded model keeps its saved one
             self.observing_pathway = self._observing_pathway()
         self.rollout_buffer = TwoStreamRolloutBuffer(
@@ -315,6 +329,7 @@ class OpCostPPO(RecurrentPPO):
             gamma=self.gamma,
             gae_lambda=self.gae_lambda,
             n_envs=self.n_envs,
+            sequence_length=self.sequence_length,
         )
 
     def _observing_pathway(self) -> int:
