@@ -34,9 +34,11 @@ FORKS = ("forks_predloss", "forks_held")
 
 
 def last_logged(run: Path, key: str) -> float | None:
-    """The last value of ``key`` in the run's ``progress.csv``."""
-    with open(RunFolder(run).progress_file(), newline="") as file:
-        values = [row[key] for row in csv.DictReader(file) if row.get(key)]
+    """The last value of ``key`` in the run's progress files (a resumed run's last one last)."""
+    values = []
+    for path in RunFolder(run).progress_files():
+        with open(path, newline="") as file:
+            values += [row[key] for row in csv.DictReader(file) if row.get(key)]
     return float(values[-1]) if values else None
 
 
