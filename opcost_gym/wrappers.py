@@ -442,8 +442,8 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
             self._ops = list(range(len(pathways)))
             cumulative = list(np.cumsum(given[:-1])) + [1.0]
         self._cumulative = np.asarray(cumulative)
-        self.predict_probability = float(sum(np.diff(self._cumulative, prepend=0.0)[i]
-                                             for i, op in enumerate(self._ops) if not pathways[op].observes))
+        chances = np.diff(self._cumulative, prepend=0.0)
+        self.predict_probability = float(sum(c for c, op in zip(chances, self._ops) if not pathways[op].observes))
 
     def action(self, action):
         action = np.array(action)
