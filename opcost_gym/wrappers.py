@@ -21,7 +21,7 @@ from gymnasium.wrappers.utils import create_zero_array
 from opcost_gym.pathways import Pathway, default_pathways, first_observing, first_predicting, ops_rewards
 
 __all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "ACTION_LAYOUTS", "RESERVED_KEYS", "TICKS_KEY", "REWARD_EXT_KEY",
-           "REWARD_OPS_KEY", "OP_KEY", "OBSERVED_KEY", "ENERGY_KEY", "EPISODE_KEY"]
+           "REWARD_OPS_KEY", "OP_KEY", "OBSERVED_KEY", "ENERGY_KEY", "EPISODE_KEY", "episode_success"]
 
 MASKED_OBS = ("zeros", "last")
 ACTION_LAYOUTS = ("dict", "box")
@@ -30,6 +30,11 @@ REWARD_EXT_KEY, REWARD_OPS_KEY, OP_KEY, OBSERVED_KEY, ENERGY_KEY = "reward_ext",
 EPISODE_KEY = "opcost_episode"  # in the info of an episode's last step
 RESERVED_KEYS = ("observed", "op", "prev_action")  # on every wrapped observation
 _PLAIN_ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
+
+
+def episode_success(info: dict[str, Any]) -> float | None:
+    """An episode's success from its last step's ``info["is_success"]``; ``None`` where the env reports none."""
+    return float(info["is_success"]) if "is_success" in info else None
 
 
 class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):

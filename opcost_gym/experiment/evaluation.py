@@ -24,7 +24,7 @@ from opcost_gym.experiment.config import make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.experiment.training import load_model
 from opcost_gym.experiment.video import decision_frame, write_video
-from opcost_gym.wrappers import EPISODE_KEY, OBSERVED_KEY, OP_KEY, REWARD_EXT_KEY, REWARD_OPS_KEY
+from opcost_gym.wrappers import EPISODE_KEY, OBSERVED_KEY, OP_KEY, REWARD_EXT_KEY, REWARD_OPS_KEY, episode_success
 
 __all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "write_traces", "prediction_rate_by", "FRAME_EVERY",
            "EVAL_SEED"]
@@ -141,7 +141,7 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
                 frame_rows.append(len(rows) - 1)
         summary = info[EPISODE_KEY]
         results.append({
-            "success": float(info["is_success"]) if "is_success" in info else None,
+            "success": episode_success(info),
             "return_ext": return_ext,
             "prediction_rate": summary["prediction_rate"],
             "energy": summary["energy"],

@@ -26,7 +26,7 @@ from torch import nn
 
 from opcost_gym.pathways import first_observing, first_predicting
 from opcost_gym.sb3.policy import OpCostPolicy
-from opcost_gym.wrappers import REWARD_EXT_KEY
+from opcost_gym.wrappers import REWARD_EXT_KEY, episode_success
 
 __all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "RunningThreshold",
            "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "GATE_NAMES"]
@@ -239,7 +239,7 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
                 observed.append(int(op != predict))
                 energy += pathways[op].energy_cost
             steps, predicted = len(observed), len(observed) - sum(observed)
-            results.append({"success": float(info["is_success"]) if "is_success" in info else None, "return_ext": return_ext, "steps": steps,
+            results.append({"success": episode_success(info), "return_ext": return_ext, "steps": steps,
                             "predicted": predicted, "prediction_rate": predicted / steps, "energy": energy,
                             "observed": observed})
     return results
