@@ -22,7 +22,6 @@ from typing import Any
 
 import torch as th
 from sb3_contrib import RecurrentPPO
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
@@ -34,6 +33,7 @@ from opcost_gym.pathways import first_predicting
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.callbacks import CONSTRAINTS
 from opcost_gym.sb3.gates import ForeseenErrorGate, fit_foreseen_error
+from opcost_gym.sb3.policy import training_spaces
 
 __all__ = ["train", "load_model", "use_threads", "TrainingStopped", "ALGO_CLASSES"]
 
@@ -95,8 +95,8 @@ def load_model(run: Path | RunFolder, device: str = "cpu"):
     run = run if isinstance(run, RunFolder) else RunFolder(run)
     config = run.read_config()
     path = run.trained_model_file()
-    env = BaseAlgorithm._wrap_env(DummyVecEnv([lambda: make_env(config)]), monitor_wrapper=False)
-    observation_space = env.observation_space
+    env = make_env(config)
+    observation_space, _ = training_spaces(env)
     env.close()
     try:
         model = ALGO_CLASSES[config.algo].load(path, device=device, custom_objects={"observation_space": observation_space})

@@ -7,12 +7,10 @@ from typing import Any
 
 import gymnasium as gym
 import torch as th
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import obs_as_tensor
-from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.utils.flop_counter import FlopCounterMode
 
-from opcost_gym.sb3.policy import OpCostPolicy
+from opcost_gym.sb3.policy import OpCostPolicy, training_spaces
 
 __all__ = ["pathway_flops", "measured_energies"]
 
@@ -51,9 +49,8 @@ def measured_energies(env: gym.Env, **policy_kwargs: Any) -> dict[str, float]:
     pathways = env.get_wrapper_attr("pathways")
     if all(pathway.observes for pathway in pathways):
         raise ValueError("measured_energies needs a predicting pathway (observes=False) to measure against")
-    vec_env = BaseAlgorithm._wrap_env(DummyVecEnv([lambda: env]), monitor_wrapper=False)  # screens channel first
     policy_kwargs.setdefault("pathway_keys", env.get_wrapper_attr("pathway_keys"))
-    policy = OpCostPolicy(vec_env.observation_space, vec_env.action_space, lambda _: 0.0, **policy_kwargs)
+    policy = OpCostPolicy(*training_spaces(env), lambda _: 0.0, **policy_kwargs)
     flops = pathway_flops(policy, pathways)
     unit = min(f for f, pathway in zip(flops, pathways) if not pathway.observes)
     return {pathway.name: f / unit for pathway, f in zip(pathways, flops)}

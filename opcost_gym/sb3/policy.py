@@ -12,20 +12,23 @@ from collections.abc import Sequence
 from types import SimpleNamespace
 from typing import Any, NamedTuple
 
+import gymnasium as gym
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 from torch.distributions import Categorical, Normal, kl_divergence
 
 from opcost_gym.sb3.torch_layers import PerceptionEncoder, mlp
 from opcost_gym.wrappers import RESERVED_KEYS, TICKS_KEY
 
-__all__ = ["OpCostPolicy", "UPDATE_RULES", "RolloutStep", "StreamOutputs"]
+__all__ = ["OpCostPolicy", "UPDATE_RULES", "RolloutStep", "StreamOutputs", "training_spaces"]
 
 UPDATE_RULES = ("replace", "fused")
 
@@ -87,6 +90,13 @@ class GatedActions:
 
     def entropy(self) -> th.Tensor:
         return sum(self.head_entropies())
+
+
+def training_spaces(env: gym.Env) -> tuple[spaces.Space, spaces.Space]:
+    """The observation and action spaces a policy trains on for ``env``, as SB3 wraps it (screens
+    channel first)."""
+    wrapped = BaseAlgorithm._wrap_env(DummyVecEnv([lambda: env]), monitor_wrapper=False)
+    return wrapped.observation_space, wrapped.action_space
 
 
 def run_in_segments(cell: nn.GRUCell, inputs: th.Tensor, initial: th.Tensor, starts: th.Tensor) -> th.Tensor:
