@@ -114,9 +114,10 @@ def _config(env_id: str, **options):
             text = options[name]
             try:
                 options[name] = json.loads(text)
+                parsed = isinstance(options[name], kind)
             except ValueError:
-                options[name] = ValueError
-            if not isinstance(options[name], kind):
+                parsed = False
+            if not parsed:
                 flag = "--" + name.replace("_", "-")
                 raise ValueError(f"{flag} must be a JSON {'object' if kind is dict else 'list'}, actual value: {text!r}")
     return TrainConfig(env_id=env_id, **options)
