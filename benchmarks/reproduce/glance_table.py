@@ -39,8 +39,7 @@ def main() -> None:
           "energy an episode at 8, 2, 1 | per seed (kills, energy) |")
     print("|---|---|---|---|---|---|---|---|")
     for setting in args.settings:
-        runs = sorted(p for p in setting.glob("seed*") if RunFolder(p).eval_file.is_file()) or [
-            p for p in sorted(setting.glob("lam0_seed*")) if RunFolder(p).eval_file.is_file()]
+        runs = sorted(p for p in setting.glob("*seed*") if RunFolder(p).eval_file.is_file())  # forks' seedS, bases' lam0_seedS
         rows = [seed_row(run) for run in runs]
         summary = over_seeds([row["kills"] for row in rows])
         shares = [f"{np.mean([row[f'share_{name}'] for row in rows]):.2f}" for name in PRICES]
