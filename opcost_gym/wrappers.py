@@ -20,12 +20,14 @@ from gymnasium.wrappers.utils import create_zero_array
 
 from opcost_gym.pathways import Pathway, default_pathways, first_observing, first_predicting, ops_rewards
 
-__all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "ACTION_LAYOUTS", "RESERVED_KEYS", "TICKS_KEY", "REWARD_EXT_KEY",
+__all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "ACTION_LAYOUTS", "RESERVED_KEYS", "TICKS_KEY", "SINCE_OBSERVED_KEY",
+           "REWARD_EXT_KEY",
            "REWARD_OPS_KEY", "OP_KEY", "OBSERVED_KEY", "ENERGY_KEY", "EPISODE_KEY", "episode_success"]
 
 MASKED_OBS = ("zeros", "last")
 ACTION_LAYOUTS = ("dict", "box")
 TICKS_KEY = "ticks"  # only where a pathway's time cost is random; in every step's info too
+SINCE_OBSERVED_KEY = "since_observed"  # only with count_since_observed, for the gate
 REWARD_EXT_KEY, REWARD_OPS_KEY, OP_KEY, OBSERVED_KEY, ENERGY_KEY = "reward_ext", "reward_ops", "op", "observed", "energy"
 EPISODE_KEY = "opcost_episode"  # in the info of an episode's last step
 RESERVED_KEYS = ("observed", "op", "prev_action")  # on every wrapped observation
@@ -60,7 +62,9 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``"op"`` (the pathway that ran) and ``"prev_action"`` (the env action applied on this step; zeros
     of the action space after ``reset``, flattened where the action space is not a plain space).
     Where a pathway's time cost is random, also ``"ticks"`` (``Discrete(max ticks + 1)``: the ticks
-    the step took, 0 after ``reset``); the draws come from the env's ``np_random``.
+    the step took, 0 after ``reset``); the draws come from the env's ``np_random``. With
+    ``count_since_observed=n``, also ``"since_observed"`` (``Discrete(n + 1)``: the steps since the
+    last observing one, 0 on an observing step, at most ``n``), which ``OpCostPolicy``'s gate reads.
 
     Info on every step: ``reward_ext``, ``reward_ops``, ``op``, ``observed``, ``ticks``, ``energy``.
     On the last step of an episode also ``opcost_episode`` with ``steps``, ``ticks``, ``energy``,
@@ -88,6 +92,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             the MiniGrid presets have one and use it) or an action of the inner action space.
         masked_obs: ``"zeros"`` or ``"last"``.
         action_layout: ``"dict"`` or, for a one-dimensional ``Box`` action, ``"box"``.
+        count_since_observed: Where given, the cap of the ``"since_observed"`` key; ``None`` adds no key.
 
     Examples:
         >>> import gymnasium as gym
@@ -112,6 +117,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         delay_action: Any = "repeat",
         masked_obs: str = "zeros",
         action_layout: str = "dict",
+        count_since_observed: int | None = None,
     ):
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -123,6 +129,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             delay_action=delay_action,
             masked_obs=masked_obs,
             action_layout=action_layout,
+            count_since_observed=count_since_observed,
         )
         gym.Wrapper.__init__(self, env)
 
@@ -176,7 +183,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         )
         self._merge_obs = isinstance(env.observation_space, spaces.Dict)
         inner_obs = dict(env.observation_space.spaces) if self._merge_obs else {"obs": env.observation_space}
-        added_keys = RESERVED_KEYS + (TICKS_KEY,)
+        added_keys = RESERVED_KEYS + (TICKS_KEY, SINCE_OBSERVED_KEY)
         clash = sorted(set(inner_obs) & set(added_keys))
         if clash:
             raise ValueError(
@@ -194,6 +201,14 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         }
         if self._random_time:
             added[TICKS_KEY] = spaces.Discrete(max(p.max_ticks for p in self.pathways) + 1)
+        if count_since_observed is not None:
+            if isinstance(count_since_observed, bool) or not isinstance(count_since_observed, int) \
+                    or count_since_observed < 1:
+                raise ValueError(f"count_since_observed must be an integer >= 1 or None, actual value: "
+                                 f"{count_since_observed!r}")
+            added[SINCE_OBSERVED_KEY] = spaces.Discrete(count_since_observed + 1)
+        self._since_cap = count_since_observed
+        self._since_observed = 0
         self._views = {i: p.view for i, p in enumerate(self.pathways) if p.view is not None}
         view_spaces = {}
         for i, view in self._views.items():
@@ -255,6 +270,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, info = self.env.reset(seed=seed, options=options)
         self._last_obs, self._last_views = self._zero_obs, self._zero_views
         self._episode = _EpisodeTally(self.pathways)
+        self._since_observed = 0
         delivered, views = self._deliver(self._reset_op, True, obs)
         return self._augment(delivered, self._reset_op, True, _fresh_copy(self._zero_prev_action), 0, views), info
 
@@ -283,6 +299,8 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
         self._episode.op_counts[op] += 1
         self._episode.ticks += ticks
+        if self._since_cap is not None:
+            self._since_observed = 0 if observes else min(self._since_observed + 1, self._since_cap)
         info = {
             **info,
             REWARD_EXT_KEY: reward_ext,
@@ -348,6 +366,8 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         augmented["prev_action"] = prev_action
         if self._random_time:
             augmented[TICKS_KEY] = np.int64(ticks)
+        if self._since_cap is not None:
+            augmented[SINCE_OBSERVED_KEY] = np.int64(self._since_observed)
         return augmented
 
 

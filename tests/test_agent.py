@@ -83,6 +83,25 @@ def test_predicted_step_uses_the_predictor_and_never_the_encoder():
     assert encoder_rows == [] and policy.encoder_calls == 0 and policy.rows_seen == 1
 
 
+def test_the_gate_alone_reads_the_steps_since_observed_and_a_fork_starts_as_its_base():
+    env = OpCostWrapper(TickEnv(), count_since_observed=3)
+    th.manual_seed(0)
+    fork = OpCostPolicy(env.observation_space, env.action_space, lambda _: 1e-3, hidden_size=8)
+    assert fork.perception_keys == ["obs"] and fork.gate_net[0].in_features == 8 + 4
+    obs = {**batch([0, 0], [2, 2]), "since_observed": th.tensor([0, 3])}
+    hidden = th.randn(1, 1, 8).repeat(1, 2, 1)
+    with th.no_grad():
+        distribution, _ = fork.get_distribution(obs, (hidden, hidden), th.zeros(2))
+        assert not th.allclose(distribution.gate.probs[0], distribution.gate.probs[1])
+        th.testing.assert_close(distribution.actor[0].probs[0], distribution.actor[0].probs[1])
+        base = make_policy()
+        fork.load_base(base.state_dict())
+        forked, _ = fork.get_distribution(obs, (hidden, hidden), th.zeros(2))
+        based, _ = base.get_distribution(batch([0, 0], [2, 2]), (hidden, hidden), th.zeros(2))
+    th.testing.assert_close(forked.gate.probs, based.gate.probs)
+    assert th.count_nonzero(fork.gate_net[0].weight[:, 8:]) == 0
+
+
 def test_observed_step_uses_the_encoder():
     policy = make_policy()
     encoder_rows = count_encoder_rows(policy)

@@ -742,6 +742,20 @@ def test_a_fork_starts_from_the_base_policy_with_the_trade_off_on(base_run, tmp_
     assert json.loads((fork / "run.json").read_text())["bonus_switched_at"] == 0
 
 
+def test_a_fork_whose_gate_counts_the_steps_since_observed_starts_from_the_base(base_run, tmp_path, monkeypatch):
+    fork = tmp_path / "fork"
+    with monkeypatch.context() as patch:
+        updates = parameters_at_updates(patch)
+        result = invoke("train", ENV, "--steps", 32, *TINY, "--from", base_run, "--bonus-after", 0, "--lam", 0.5,
+                        "--cost-form", "charge", "--env-kwargs", '{"count_since_observed": 4}', "--out", fork)
+    assert result.exit_code == 0, result.output
+    base, start = OpCostPPO.load(base_run / "model.zip").policy.state_dict(), updates[0]
+    assert all(th.equal(start[key], value) for key, value in base.items() if key != "gate_net.0.weight")
+    assert th.equal(start["gate_net.0.weight"][:, :16], base["gate_net.0.weight"])
+    assert start["gate_net.0.weight"].shape == (64, 16 + 5) and th.count_nonzero(start["gate_net.0.weight"][:, 16:]) == 0
+    assert invoke("eval", fork, "--episodes", 2).exit_code == 0
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -755,6 +769,8 @@ def test_a_fork_starts_from_the_base_policy_with_the_trade_off_on(base_run, tmp_
          "its pixel_channels differ from this run's"),
         (("--from", "{base}", "--bonus-after", 0, "--pixel-dtype", "bfloat16"), "its pixel_dtype differ from this run's"),
         (("--from", "{base}", "--curriculum", '[{"size": 5}]'), "a fork starts from a solved run: it takes no curriculum"),
+        (("--from", "{base}", "--bonus-after", 0, "--env-kwargs", '{"progress_reward": 0.5}'),
+         "its env_kwargs differ from this run's"),
     ],
 )
 def test_forks_that_are_refused(args, message, base_run, trained_run, tmp_path):

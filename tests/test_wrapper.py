@@ -1,6 +1,7 @@
 """Semantics of OpCostWrapper on seeded, deterministic rollouts."""
 
 import math
+import pickle
 import re
 
 import gymnasium as gym
@@ -24,6 +25,39 @@ def tick_env(**kwargs) -> OpCostWrapper:
     env = OpCostWrapper(TickEnv(**env_kwargs), **kwargs)
     env.reset(seed=0)
     return env
+
+
+def test_the_steps_since_the_last_observation_are_counted_up_to_the_cap():
+    env = tick_env(count_since_observed=2)
+    assert env.observation_space["since_observed"] == spaces.Discrete(3)
+    obs, _ = env.reset(seed=0)
+    counts = [int(obs["since_observed"])]
+    for op in (PREDICT, PREDICT, PREDICT, OBSERVE, PREDICT):
+        obs, *_ = env.step([op, 0])
+        counts.append(int(obs["since_observed"]))
+    assert counts == [0, 1, 2, 2, 0, 1]
+    assert env.reset(seed=1)[0]["since_observed"] == 0
+    assert "since_observed" not in OpCostWrapper(TickEnv()).observation_space.spaces
+
+
+def test_the_count_since_observed_on_a_registered_id_checks_seeds_and_pickles():
+    env = gym.make("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", count_since_observed=4)
+    check_env(env, skip_render_check=True)
+    rebuilt = pickle.loads(pickle.dumps(gym.make(env.spec)))
+    for copy in (env, rebuilt):
+        copy.reset(seed=3)
+    steps = [[PREDICT, 2], [PREDICT, 0], [OBSERVE, 2]]
+    for action in steps:
+        first, second = env.step(action)[0], rebuilt.step(action)[0]
+        assert first["since_observed"] == second["since_observed"] and np.array_equal(first["image"], second["image"])
+    assert first["since_observed"] == 0 and rebuilt.observation_space == env.observation_space
+
+
+@pytest.mark.parametrize("cap", [0, -1, 1.5, True, "2"])
+def test_the_count_since_observed_must_be_a_positive_integer(cap):
+    with pytest.raises(ValueError, match=f"^count_since_observed must be an integer >= 1 or None, actual value: "
+                                         f"{re.escape(repr(cap))}$"):
+        OpCostWrapper(TickEnv(), count_since_observed=cap)
 
 
 def test_default_pathways():

@@ -192,7 +192,7 @@ def _train_stages(run: RunFolder, config: TrainConfig, source, stages: list[Trai
         if model is None:
             model = ALGO_CLASSES[config.algo](OpCostPolicy, env, **_algo_kwargs(config))
             if source is not None:
-                model.policy.load_state_dict(source.policy.state_dict())
+                model.policy.load_base(source.policy.state_dict())
             if config.gate == "foreseen":
                 _fit_gate(run, config, model)
             if config.gate_start_observe is not None and config.algo == "opcost-ppo":
@@ -232,8 +232,10 @@ def _fork_source(config: TrainConfig):
         raise RunError(f"cannot fork {source}: it has not finished training")
     if source_config.lam != 0 or any(getattr(source_config, name) is not None for name in CONSTRAINTS):
         raise RunError(f"cannot fork {source}: it trained with a trade-off on; fork a lam = 0 run")
-    same = ("env_id", "algo", "hidden_size", "pixel_channels", "pixel_dtype", "update_rule", "env_kwargs")
+    same = ("env_id", "algo", "hidden_size", "pixel_channels", "pixel_dtype", "update_rule")
     differing = [name for name in same if getattr(source_config, name) != getattr(config, name)]
+    if _without_gate_inputs(source_config.env_kwargs) != _without_gate_inputs(config.env_kwargs):
+        differing.append("env_kwargs")
     if differing:
         raise RunError(f"cannot fork {source}: its {', '.join(differing)} differ from this run's")
     if config.bonus_metric == "success":
@@ -246,6 +248,11 @@ def _fork_source(config: TrainConfig):
     if value is None or value < threshold:
         raise RunError(f"cannot fork {source}: it is not solved ({metric} {value} in its eval.json, below {threshold})")
     return load_model(source)
+
+
+def _without_gate_inputs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The env keywords a fork must share with its base: all but those that only add gate inputs."""
+    return {key: value for key, value in env_kwargs.items() if key != "count_since_observed"}
 
 
 def _schedule(config: TrainConfig) -> BonusSchedule:

@@ -26,7 +26,7 @@ from torch import nn
 from torch.distributions import Categorical, Normal, kl_divergence
 
 from opcost_gym.sb3.torch_layers import PerceptionEncoder, mlp
-from opcost_gym.wrappers import RESERVED_KEYS, TICKS_KEY
+from opcost_gym.wrappers import RESERVED_KEYS, SINCE_OBSERVED_KEY, TICKS_KEY
 
 __all__ = ["OpCostPolicy", "UPDATE_RULES", "RolloutStep", "StreamOutputs", "training_spaces"]
 
@@ -136,7 +136,9 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
     * ``"fused"``: ``h_t = f(h_{t-1}, [observed * phi(o_t), a_{t-1}])``, so observing also passes the cell.
 
     The predictor's input also holds the one-hot ``op``, which tells several observing pathways apart,
-    and, where a time cost is random, the one-hot ``ticks`` the step took.
+    and, where a time cost is random, the one-hot ``ticks`` the step took. Where the wrapper counts
+    the steps since the last observation (``count_since_observed``), the gate reads that count
+    beside ``h_t``.
 
     ``f`` is a GRU cell. The gate (pathway of the next perception) and the actor (env action now) are
     heads on ``h_t``; ``value_net`` estimates the gate stream's return (the wrapper's scalar reward)
@@ -215,8 +217,9 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.lstm_hidden_state_shape = (1, 1, hidden_size)
 
         self.timing_keys = ["prev_action", "op"] + ([TICKS_KEY] if TICKS_KEY in observation_space.spaces else [])
+        self.gate_keys = [SINCE_OBSERVED_KEY] if SINCE_OBSERVED_KEY in observation_space.spaces else []
         self.perception_keys = [key for key in observation_space.spaces
-                                if key not in RESERVED_KEYS and key != TICKS_KEY]
+                                if key not in RESERVED_KEYS and key not in (TICKS_KEY, SINCE_OBSERVED_KEY)]
         self.encoder_class = encoder_class
         self.encoder_kwargs = encoder_kwargs or {}
         self.continuous = continuous
@@ -232,7 +235,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         fused_input = hidden_size if update_rule == "fused" else 0
         timing_dim = sum(spaces.flatdim(observation_space[key]) for key in self.timing_keys)
         self.predictor = nn.GRUCell(fused_input + timing_dim, hidden_size)
-        self.gate_net = mlp(hidden_size, self.net_arch, n_pathways, 0.01)
+        gate_extra = sum(spaces.flatdim(observation_space[key]) for key in self.gate_keys)
+        self.gate_net = mlp(hidden_size + gate_extra, self.net_arch, n_pathways, 0.01)
         self.actor_net = mlp(hidden_size, self.net_arch, actor_outputs, 0.01)  # logits, or the Gaussian's means
         if continuous:
             self.log_std = nn.Parameter(th.zeros(actor_outputs))
@@ -401,8 +405,24 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             head.bias.fill_(math.log(others))
             head.bias[pathway] = math.log(probability)
 
-    def _distribution(self, latent: th.Tensor) -> GatedActions:
-        gate = Categorical(logits=self.gate_net(latent), validate_args=False)
+    def load_base(self, state_dict: dict[str, th.Tensor]) -> None:
+        """Loads a base's parameters into a fork. Where the fork's gate reads inputs the base's did not
+        (``since_observed``), their weights start at 0, so the fork starts as the base."""
+        first = "gate_net.0.weight"
+        own = self.gate_net[0].weight
+        if first in state_dict and state_dict[first].shape[1] < own.shape[1]:
+            widened = th.zeros_like(own)
+            widened[:, :state_dict[first].shape[1]] = state_dict[first]
+            state_dict = {**state_dict, first: widened}
+        self.load_state_dict(state_dict)
+
+    def _distribution(self, latent: th.Tensor, obs: dict[str, th.Tensor]) -> GatedActions:
+        gate_input = latent
+        if self.gate_keys:
+            extra = [preprocess_obs(obs[key], self.observation_space[key]).reshape(len(latent), -1)
+                     for key in self.gate_keys]
+            gate_input = th.cat([latent, *extra], dim=1)
+        gate = Categorical(logits=self.gate_net(gate_input), validate_args=False)
         return GatedActions(gate, self.actor_distribution(latent))
 
     def actor_logits(self, latent: th.Tensor) -> tuple[th.Tensor, ...]:
@@ -434,14 +454,14 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
     # ---------------------------------------------------------------- RecurrentPPO's interface
     def forward(self, obs, lstm_states: RNNStates, episode_starts: th.Tensor, deterministic: bool = False):
         latent, hidden, _ = self.unroll(obs, lstm_states.pi[0], episode_starts, count=True)
-        distribution = self._distribution(latent)
+        distribution = self._distribution(latent, obs)
         actions = distribution.get_actions(deterministic=deterministic)
         states = self._states(hidden)
         return actions, self.value_net(latent), distribution.log_prob(actions), RNNStates(states, states)
 
     def get_distribution(self, obs, lstm_states, episode_starts):
         latent, hidden, _ = self.unroll(obs, lstm_states[0], episode_starts, count=True)
-        return self._distribution(latent), self._states(hidden)
+        return self._distribution(latent, obs), self._states(hidden)
 
     def predict_values(self, obs, lstm_states, episode_starts) -> th.Tensor:
         latent, _, _ = self.unroll(obs, lstm_states[0], episode_starts)
@@ -449,7 +469,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
 
     def evaluate_actions(self, obs, actions: th.Tensor, lstm_states: RNNStates, episode_starts: th.Tensor):
         latent, _, _ = self.unroll(obs, lstm_states.pi[0], episode_starts)
-        distribution = self._distribution(latent)
+        distribution = self._distribution(latent, obs)
         return self.value_net(self._critic_input(latent)), distribution.log_prob(actions), distribution.entropy()
 
     def _critic_input(self, latent: th.Tensor) -> th.Tensor:
@@ -467,7 +487,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         ``held_pathway`` replaces the gate's choice in every action, or else ``gate(h_t, env_actions)``
         gives each row's pathway."""
         latent, new_hidden, _ = self.unroll(obs, hidden, episode_starts, count=True)
-        distribution = self._distribution(latent)
+        distribution = self._distribution(latent, obs)
         actions = distribution.get_actions()
         if held_pathway is not None:
             actions[:, 0] = held_pathway
@@ -487,7 +507,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         """Both streams' values, each head's log-probability and entropy of ``actions``, and the
         latent-prediction loss."""
         latent, _, prediction_loss = self.unroll(obs, hidden, episode_starts)
-        distribution = self._distribution(latent)
+        distribution = self._distribution(latent, obs)
         gate_log_prob, actor_log_prob = distribution.head_log_probs(actions)
         gate_entropy, actor_entropy = distribution.head_entropies()
         critic_input = self._critic_input(latent)
