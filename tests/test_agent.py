@@ -723,6 +723,22 @@ def test_constrained_lam_with_a_proportional_term_is_a_pi_controller():
     assert (restored.lam, restored.integral) == (0.0, pytest.approx(0.19))
 
 
+def test_a_two_sided_budget_pulls_an_overshooting_rate_back_with_a_negative_lam():
+    env = charge_vec_env()
+    schedule = constrained(env, target_prediction=0.5, lam=0.05, lam_kp=0.5, two_sided=True)
+    feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.9}}] * 2)  # error -0.4
+    assert schedule.integral == pytest.approx(0.05 - 0.1 * 0.4) and schedule.lam == pytest.approx(0.01 - 0.5 * 0.4)
+    assert env.env_method("get_wrapper_attr", "lam") == [pytest.approx(-0.19)]
+    env.reset()
+    _, reward, *_ = env.step(np.array([[0, 0]]))  # observe: the charge's -lam for observing: now a reward
+    assert reward[0] == pytest.approx(1.0 + 0.19)
+    feed_episodes(schedule, [{"opcost_episode": {"prediction_rate": 0.7}}] * 2)  # still above: the integral turns negative too
+    assert schedule.integral == pytest.approx(0.01 - 0.1 * 0.2) and schedule.lam == pytest.approx(-0.01 - 0.5 * 0.2)
+    one_sided = constrained(charge_vec_env(), target_prediction=0.5, lam=0.05, lam_kp=0.5)
+    feed_episodes(one_sided, [{"opcost_episode": {"prediction_rate": 0.9}}] * 2)
+    assert one_sided.lam == 0.0
+
+
 def test_a_ramped_budget_raises_its_target_from_zero_and_leaves_lam_to_the_controller():
     env = charge_vec_env()
     schedule = constrained(env, target_prediction=0.6, lam=0.2, lam_kp=0.0, ramp_steps=100)
@@ -780,6 +796,8 @@ def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
         ({"target_prediction": 0.5, "lam_lr": 0.0}, "lam_lr must be a finite float > 0"),
         ({"target_prediction": 0.5, "lam_kp": -0.1}, "lam_kp must be a finite float >= 0"),
         ({"min_success": 0.9, "ramp_steps": 100}, "ramp_steps raises a target_prediction; it does not apply to min_success"),
+        ({"min_success": 0.9, "two_sided": True}, "two_sided holds a target_prediction from both sides; it does not "
+                                                   "apply to min_success"),
     ],
 )
 def test_constrained_lam_bad_input(kwargs, message):

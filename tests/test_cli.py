@@ -698,6 +698,8 @@ def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
         (("--target-prediction", 1.5), "target_prediction must be a rate in (0, 1), actual value: 1.5"),
         (("--min-success", 0), "min_success must be a rate in (0, 1), actual value: 0"),
         (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp ramps lam or a target_prediction in; it does not apply to min_success"),
+        (("--min-success", 0.9, "--two-sided"), "two_sided holds a target_prediction from both sides: give --target-prediction"),
+        (("--two-sided",), "two_sided holds a target_prediction from both sides: give --target-prediction"),
         (("--target-prediction", 0.5, "--lam-lr", 0), "lam_lr must be a finite number > 0, actual value: 0"),
         (("--target-prediction", 0.5, "--lam-kp", -1), "lam_kp must be a finite number >= 0, actual value: -1.0"),
     ],

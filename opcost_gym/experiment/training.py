@@ -265,7 +265,7 @@ def _schedule(config: TrainConfig) -> BonusSchedule:
     constraints = {name: getattr(config, name) for name in CONSTRAINTS if getattr(config, name) is not None}
     if constraints:
         return ConstrainedLam(**constraints, lam_lr=config.lam_lr, lam_kp=config.lam_kp, lam=config.lam,
-                              ramp_steps=config.bonus_ramp, **common)
+                              ramp_steps=config.bonus_ramp, two_sided=config.two_sided, **common)
     return BonusSchedule(config.lam, ramp_steps=config.bonus_ramp, **common)
 
 

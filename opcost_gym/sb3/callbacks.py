@@ -220,14 +220,16 @@ class ConstrainedLam(BonusSchedule):
     * ``target_prediction=p`` (an energy budget): ``lam += lam_lr * (p - rate)``, until the mean
       prediction rate of the last ``window`` episodes settles at ``p``; where the agent predicts
       more than ``p`` at ``lam = 0`` already, ``lam`` stays at 0 (the budget holds: ``lam`` never
-      turns into a reward for observing, which would pay for longer episodes);
+      turns into a reward for observing, which would pay for longer episodes), unless
+      ``two_sided``: then ``lam`` may fall below 0, so that observing earns ``|lam|`` and a gate that
+      overshoots is pulled back to ``p`` (``OpCostPPO``'s actor never sees that reward);
     * ``min_success=s``: ``lam += lam_lr * (success - s)``, so ``lam`` grows while the success rate of
       the last ``window`` episodes holds at ``s`` or above, and shrinks when it falls below;
     * ``min_return=r``, the same on the episode return, scaled by ``max(|r|, 1)``, for envs without
       a success flag.
 
     ``lam`` starts at ``lam`` when the schedule switches on, moves once per rollout (once a full window
-    of episodes has ended since the switch) and never goes below 0. ``ramp_steps`` raises a budget's
+    of episodes has ended since the switch) and, but for ``two_sided``, never goes below 0. ``ramp_steps`` raises a budget's
     target linearly from 0 to ``target_prediction`` over that many env steps after the switch, so
     that the actor learns on predicted latents while the gate's rate grows. ``lam_kp`` adds a proportional
     term (a PI controller, as in PID Lagrangian methods): ``lam = max(0, integral + lam_kp * error)``,
@@ -250,6 +252,7 @@ class ConstrainedLam(BonusSchedule):
         after_success: float | None = 0.8,
         window: int = 100,
         ramp_steps: int = 0,
+        two_sided: bool = False,
         metric: str = "success",
         verbose: int = 0,
     ):
@@ -266,12 +269,15 @@ class ConstrainedLam(BonusSchedule):
             raise ValueError(f"{self.constraint} must be a rate in (0, 1), actual value: {self.target!r}")
         if self.ramp_steps and self.constraint != "target_prediction":
             raise ValueError(f"ramp_steps raises a target_prediction; it does not apply to {self.constraint}")
+        if two_sided and self.constraint != "target_prediction":
+            raise ValueError(f"two_sided holds a target_prediction from both sides; it does not apply to {self.constraint}")
         if not np.isfinite(lam_lr) or lam_lr <= 0:
             raise ValueError(f"lam_lr must be a finite float > 0, actual value: {lam_lr!r}")
         if not np.isfinite(lam_kp) or lam_kp < 0:
             raise ValueError(f"lam_kp must be a finite float >= 0, actual value: {lam_kp!r}")
         self.lam_lr = float(lam_lr)
         self.lam_kp = float(lam_kp)
+        self.two_sided = bool(two_sided)
         self.integral = self.lam
         self.measured: deque[float] = deque(maxlen=window)
 
@@ -322,8 +328,9 @@ class ConstrainedLam(BonusSchedule):
             error = target - measured
         else:
             error = (measured - self.target) / max(abs(self.target), 1.0)
-        self.integral = max(0.0, self.integral + self.lam_lr * error)
-        self.lam = max(0.0, self.integral + self.lam_kp * error)
+        floor = -np.inf if self.two_sided else 0.0
+        self.integral = max(floor, self.integral + self.lam_lr * error)
+        self.lam = max(floor, self.integral + self.lam_kp * error)
         self._apply()
         self.logger.record("opcost/constraint", measured)
         self.logger.record("opcost/constraint_target", target)
