@@ -799,6 +799,16 @@ def test_a_fork_of_an_unfinished_run_is_refused(base_run, tmp_path):
     assert result.exit_code == 2 and "it has not finished training" in result.output
 
 
+def test_an_annealed_learning_rate_falls_linearly_to_zero_over_the_run(tmp_path):
+    run = tmp_path / "run"
+    result = invoke("train", ENV, "--steps", 96, *TINY, "--learning-rate", 0.003, "--anneal-lr", "--out", run)
+    assert result.exit_code == 0, result.output
+    with open(run / "progress.csv") as f:
+        rates = [float(row["train/learning_rate"]) for row in csv.DictReader(f) if row.get("train/learning_rate")]
+    # after 32 and 64 of 96 steps (SB3 logs an update at the next rollout: the last, at 0, is not logged)
+    assert rates == pytest.approx([0.003 * 2 / 3, 0.003 * 1 / 3])
+
+
 def test_a_held_gate_starts_from_the_given_observe_probability(tmp_path):
     run = tmp_path / "run"
     assert invoke("train", ENV, "--steps", 32, *TINY, "--gate-start-observe", 0.8, "--out", run).exit_code == 0

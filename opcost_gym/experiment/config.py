@@ -101,6 +101,9 @@ class TrainConfig:
     """Passes over each rollout."""
     learning_rate: float = 5e-4
     """Adam's step size."""
+    anneal_lr: bool = False
+    """Decay the step size linearly from ``learning_rate`` to 0 over the run's steps, as CleanRL's PPO
+    does (``--until`` on a resumed run stretches the decay to the new end)."""
     gamma: float = 0.99
     """Discount factor."""
     ent_coef: float = 0.01

@@ -24,6 +24,7 @@ import torch as th
 from sb3_contrib import RecurrentPPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from opcost_gym.experiment.checkpoint import Checkpoint, restore
@@ -292,7 +293,7 @@ def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
         n_steps=config.n_steps,
         batch_size=config.batch_size,
         n_epochs=config.n_epochs,
-        learning_rate=config.learning_rate,
+        learning_rate=LinearSchedule(config.learning_rate, 0.0, 1.0) if config.anneal_lr else config.learning_rate,
         gamma=config.gamma,
         ent_coef=config.ent_coef,
         seed=config.seed,
