@@ -317,7 +317,8 @@ def sweep(
 @app.command()
 def demo(
     base_steps: int = typer.Option(150_000, min=1, help="env steps of the lam = 0 base run"),
-    fork_steps: int = typer.Option(150_000, min=1, help="env steps of each trade-off forked from it (150k: forks of 50k had not converged)"),
+    fork_steps: int = typer.Option(300_000, min=1, help="env steps of each trade-off forked from it, its step size "
+                                   "annealed to 0 over them (the recipe of benchmarks/RESULTS.md)"),
     episodes: int = typer.Option(50, min=1, help="evaluation episodes per run"),
     solved_at: float = typer.Option(0.8, min=0.0, max=1.0, help="evaluation success the base needs to be forked"),
     out: Path = typer.Option(Path("runs/demo"), help="demo folder (replaced if it holds an earlier demo)"),
@@ -332,7 +333,7 @@ def demo(
     from opcost_gym.experiment.sweep import aggregate
 
     base = TrainConfig(DEMO_ENV, steps=base_steps, n_envs=16, bonus_after=0.9)
-    forks = {name: TrainConfig(DEMO_ENV, steps=fork_steps, n_envs=16, bonus_after=solved_at,
+    forks = {name: TrainConfig(DEMO_ENV, steps=fork_steps, n_envs=16, bonus_after=solved_at, anneal_lr=True,
                                fork_from=str(out / "base"), **constraint)
              for name, constraint in DEMO_FORKS.items()}
     runs = [out / "base", *(out / name for name in forks)]
