@@ -430,8 +430,11 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """Replaces the pathway of every action of an ``OpCostWrapper`` env by a random draw: the first
     predicting pathway with probability ``predict_probability``, else the first observing one; or,
     with ``probabilities`` instead, pathway ``i`` with probability ``probabilities[i]`` (e.g.
-    ``[0.5, 0.5, 0.0]`` observes through two views at random and never predicts). The agent's own
-    gate choice is ignored; its env action is kept. Draws come from ``self.np_random``.
+    ``[0.5, 0.5, 0.0]`` observes through two views at random and never predicts). With ``periodic``
+    it predicts on a fixed beat instead, a fraction ``predict_probability`` of the steps (every
+    ``n``-th step observes at ``1 - 1/n``), the beat's phase drawn at each reset: the periodic
+    reference, trained. The agent's own gate choice is ignored; its env action is kept. Draws come
+    from ``self.np_random``.
 
     Examples:
         >>> import gymnasium as gym
@@ -442,9 +445,9 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, predict_probability: float | None = None, *,
-                 probabilities: Sequence[float] | None = None):
+                 probabilities: Sequence[float] | None = None, periodic: bool = False):
         gym.utils.RecordConstructorArgs.__init__(self, predict_probability=predict_probability,
-                                                 probabilities=probabilities)
+                                                 probabilities=probabilities, periodic=periodic)
         gym.ActionWrapper.__init__(self, env)
         space = env.action_space
         if not (isinstance(space, spaces.MultiDiscrete) or isinstance(space, spaces.Box) and len(space.shape) == 1):
@@ -453,6 +456,10 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         pathways = env.get_wrapper_attr("pathways")
         if (predict_probability is None) == (probabilities is None):
             raise ValueError("give RandomGate one of predict_probability and probabilities")
+        if periodic and probabilities is not None:
+            raise ValueError("periodic needs predict_probability: a beat of two pathways, not probabilities")
+        self.periodic = bool(periodic)
+        self._position = 0.0  # the beat's, in periods
         if probabilities is None:
             if not 0.0 <= predict_probability <= 1.0:
                 raise ValueError(f"predict_probability must lie in [0, 1], actual value: {predict_probability!r}")
@@ -470,7 +477,18 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         chances = np.diff(self._cumulative, prepend=0.0)
         self.predict_probability = float(sum(c for c, op in zip(chances, self._ops) if not pathways[op].observes))
 
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        if self.periodic:
+            self._position = self.np_random.random()
+        return obs, info
+
     def action(self, action):
         action = np.array(action)
-        action[0] = self._ops[int(np.searchsorted(self._cumulative, self.np_random.random(), side="right"))]
+        if self.periodic:
+            before = self._position
+            self._position += 1.0 - self.predict_probability
+            action[0] = self._ops[0 if int(self._position) == int(before) else 1]
+        else:
+            action[0] = self._ops[int(np.searchsorted(self._cumulative, self.np_random.random(), side="right"))]
         return action

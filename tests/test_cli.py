@@ -300,6 +300,16 @@ def test_curriculum_never_solved_stays_in_its_stage(tmp_path):
     assert not (run / "monitor/0.monitor.csv").exists()
 
 
+def test_a_periodic_random_gate_run_makes_its_envs_with_the_beat(tmp_path):
+    run = tmp_path / "periodic"
+    result = invoke("train", ENV, "--steps", 32, *TINY, "--random-gate", 0.75, "--random-gate-periodic", "--out", run)
+    assert result.exit_code == 0, result.output
+    env = make_env(RunFolder(run).read_config())
+    env.reset(seed=0)
+    observed = [env.step([0, 2])[4]["observed"] for _ in range(8)]
+    assert env.periodic and sum(observed) == 2
+
+
 def test_curriculum_stages_override_the_env_kwargs():
     config = TrainConfig(ENV, env_kwargs={"size": 8, "n_obstacles": 2}, curriculum=[{"size": 5}, {"size": 6}])
     stages = config.stages()
@@ -326,6 +336,7 @@ def test_curriculum_stages_override_the_env_kwargs():
         (("train", ENV, "--random-pathways", "[0.5, 0.5, 0]", "--out", "no/run"),
          "random_pathways: probabilities must give each of the 2 pathways a probability, summing to 1"),
         (("train", ENV, "--random-pathways", "[0.5, 0.5]", "--random-gate", 0.5), "set at most one of random_gate and random_pathways"),
+        (("train", ENV, "--random-gate-periodic"), "random_gate_periodic sets the beat of a random_gate: give --random-gate R"),
         (("train", ENV, "--env-kwargs", "{size: 5}"), "--env-kwargs must be a JSON object, actual value: '{size: 5}'"),
         (("train", ENV, "--n-steps", 64, "--batch-size", 100), "batch_size must be a multiple of n_steps (64) or divide it"),
         (("train", ENV, "--threads", 0), "greater than or equal to 1"),

@@ -336,6 +336,22 @@ def test_random_gate_overrides_the_pathway():
         RandomGate(OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,)))), 0.5)
 
 
+@pytest.mark.parametrize("rate, period", [(0.75, 4), (0.5, 2), (0.9, 10)])
+def test_a_periodic_random_gate_observes_on_a_beat_whose_phase_is_drawn_at_each_reset(rate, period):
+    from opcost_gym import RandomGate
+
+    env = RandomGate(OpCostWrapper(TickEnv(terminate_at=10**6)), predict_probability=rate, periodic=True)
+    first_observations = set()
+    for seed in range(8):
+        env.reset(seed=seed)
+        observed = np.flatnonzero([env.step([OBSERVE, 1])[4]["observed"] for _ in range(10 * period)])
+        assert len(observed) == 10 and set(np.diff(observed)) == {period}
+        first_observations.add(int(observed[0]))
+    assert len(first_observations) > 1
+    with pytest.raises(ValueError, match="^periodic needs predict_probability: a beat of two pathways, not probabilities$"):
+        RandomGate(OpCostWrapper(TickEnv(), pathways=THREE_PATHWAYS), probabilities=[0.5, 0.5, 0.0], periodic=True)
+
+
 THREE_PATHWAYS = [Pathway("observe", 1, 4.0, True), Pathway("glance", 1, 2.0, True), Pathway("predict", 1, 1.0, False)]
 
 

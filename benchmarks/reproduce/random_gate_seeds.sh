@@ -7,6 +7,8 @@
 # ENV_ID, BASES, FORKS (the learned gate's forks, and where these go), TARGETS, SEED_LIST and STEPS
 # pick another env, and EXTRA, EPISODES, BASE_NAME and PARALLEL add flags, set the evaluation
 # episodes, the base runs' names before the seed and the runs at a time, as for objective_seeds.sh.
+# PERIODIC=1 trains the periodic reference instead (--random-gate-periodic: a fixed beat at that
+# rate), into periodic_gate_target<T>.
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 ENV_ID=${ENV_ID:-OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0}
@@ -19,8 +21,11 @@ EXTRA=${EXTRA:-}
 EPISODES=${EPISODES:-100}
 BASE_NAME=${BASE_NAME:-lam0_seed}
 PARALLEL=${PARALLEL:-2}
+PERIODIC=${PERIODIC:-}
+NAME=random_gate
+[ -n "$PERIODIC" ] && NAME=periodic_gate && EXTRA="$EXTRA --random-gate-periodic"
 fork() {
-  local target=$1 seed=$2 run="$FORKS/random_gate_target$1/seed$2"
+  local target=$1 seed=$2 run="$FORKS/${NAME}_target$1/seed$2"
   [ -f "$run/eval.json" ] && return 0
   rm -rf "$run"
   local rate
@@ -29,5 +34,5 @@ fork() {
     --steps "$STEPS" --n-envs 16 --random-gate "$rate" $EXTRA --out "$run" > /dev/null && .venv/bin/opcost eval "$run" --episodes "$EPISODES"
 }
 export -f fork
-export BASES BASE_NAME FORKS ENV_ID STEPS EXTRA EPISODES
+export BASES BASE_NAME FORKS ENV_ID STEPS EXTRA EPISODES NAME
 for target in $TARGETS; do for seed in $SEED_LIST; do echo "$target $seed"; done; done | xargs -P "$PARALLEL" -L 1 bash -c 'fork $0 $1'

@@ -143,6 +143,9 @@ class TrainConfig:
     """Env steps between checkpoints; a killed run loses at most this many."""
     random_gate: float | None = None
     """Baseline: ignore the gate and predict with this probability (observational dropout)."""
+    random_gate_periodic: bool = False
+    """With ``random_gate``: predict that fraction of the steps on a fixed beat, its phase drawn at
+    each reset (the periodic reference), instead of at random."""
     random_pathways: list[float] | None = None
     """Ignore the gate and draw each step's pathway with these probabilities, one per pathway (e.g.
     ``[0.5, 0.5, 0]``: a base that trains the encoders of two views and never predicts)."""
@@ -211,6 +214,8 @@ class TrainConfig:
             raise ValueError(f"random_gate must be a probability in [0, 1], actual value: {self.random_gate!r}")
         if self.random_gate is not None and self.random_pathways is not None:
             raise ValueError("set at most one of random_gate and random_pathways")
+        if self.random_gate_periodic and self.random_gate is None:
+            raise ValueError("random_gate_periodic sets the beat of a random_gate: give --random-gate R")
         if not isinstance(self.curriculum, list) or not all(isinstance(stage, dict) for stage in self.curriculum):
             raise ValueError(f"curriculum must be a list of env_kwargs dicts, actual value: {self.curriculum!r}")
         if not isinstance(self.curriculum_after, (int, float)) or not math.isfinite(self.curriculum_after):
@@ -300,7 +305,7 @@ def make_env(config: TrainConfig, random_gate: bool = True, **overrides) -> gym.
     env = opcost_gym.make(config.env_id, **config.wrapper_kwargs(), **config.env_kwargs, **overrides)
     if not random_gate or config.random_gate is None and config.random_pathways is None:
         return env
-    return RandomGate(env, config.random_gate, probabilities=config.random_pathways)
+    return RandomGate(env, config.random_gate, probabilities=config.random_pathways, periodic=config.random_gate_periodic)
 
 
 def package_versions() -> dict[str, str]:
