@@ -856,7 +856,8 @@ BAD_VALUES = {
     "pixel_dtype": "int8", "update_rule": "sum", "checkpoint_every": 0, "sequence_length": 5, "random_gate": 2, "random_pathways": "[1, 1]", "curriculum": "{}",
     "curriculum_after": 2, "fork_from": "no/such/run", "gate": "oracle",
 }
-ANY_VALUE = {"env_id", "seed", "subprocess_envs", "asynchronous", "hold_gate", "detach_critics"}
+ANY_VALUE = {"env_id", "seed", "subprocess_envs", "asynchronous", "hold_gate", "detach_critics", "anneal_lr", "two_sided",
+             "random_gate_periodic"}  # the last two refused without their partner above
 
 
 def test_every_train_option_given_a_bad_value_exits_2_in_one_line_and_makes_no_folder(tmp_path):
