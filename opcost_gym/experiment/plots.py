@@ -191,11 +191,13 @@ def frontier(methods: dict[str, list[list[Path]]], path: Path, metric: str = "su
     both axes, and a line per method through its settings."""
     points = frontier_points(methods, metric)
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for name, method_points in points.items():
+    colours = plt.get_cmap("tab20").colors  # a colour and a marker of its own for each of up to 20 lines
+    for index, (name, method_points) in enumerate(points.items()):
         x = [p["mean"] for p, _ in method_points]
         y = [s["mean"] for _, s in method_points]
         ax.errorbar(x, y, xerr=np.array([_error(p) for p, _ in method_points]).T,
-                    yerr=np.array([_error(s) for _, s in method_points]).T, marker="o", capsize=3,
+                    yerr=np.array([_error(s) for _, s in method_points]).T, capsize=3,
+                    color=colours[(2 * index) % 20 + (2 * index) // 20 % 2], marker="osD^vP"[index % 6],
                     label=f"{name} ({len(methods[name][0])} seeds)")
     ax.set_xlabel("prediction rate (mean over seeds, 95% interval)")
     ax.set_ylabel(f"{metric.replace('_', ' ')} (mean over seeds, 95% interval)")
