@@ -61,6 +61,7 @@ declare -A FORMS=(
   [charge_target0.5_150k_ramp100k]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 150000 --bonus-ramp 100000"
   [charge_target0.5_300k_ramp200k]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 300000 --bonus-ramp 200000"
   [charge_target0.7_300k_ramp200k]="--cost-form charge --target-prediction 0.7 --lam-kp 0.5 --steps 300000 --bonus-ramp 200000"
+  [charge_target0.5_300k_ramp200k_anneal]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 300000 --bonus-ramp 200000 --anneal-lr"
   [charge_target0.7_300k_ramp200k_anneal]="--cost-form charge --target-prediction 0.7 --lam-kp 0.5 --steps 300000 --bonus-ramp 200000 --anneal-lr"
   [charge_target0.7_450k_ramp300k]="--cost-form charge --target-prediction 0.7 --lam-kp 0.5 --steps 450000 --bonus-ramp 300000"
   [charge_target0.75_300k_ramp200k]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 300000 --bonus-ramp 200000"
