@@ -229,9 +229,10 @@ class ConstrainedLam(BonusSchedule):
       a success flag.
 
     ``lam`` starts at ``lam`` when the schedule switches on, moves once per rollout (once a full window
-    of episodes has ended since the switch) and, but for ``two_sided``, never goes below 0. ``ramp_steps`` raises a budget's
-    target linearly from 0 to ``target_prediction`` over that many env steps after the switch, so
-    that the actor learns on predicted latents while the gate's rate grows. ``lam_kp`` adds a proportional
+    of episodes has ended since the switch) and, but for ``two_sided``, never goes below 0.
+    ``ramp_steps`` raises a budget's target linearly from 0 to ``target_prediction`` over that many
+    env steps after the switch, so that the actor learns on predicted latents while the gate's rate
+    grows. ``lam_kp`` adds a proportional
     term (a PI controller, as in PID Lagrangian methods): ``lam = max(0, integral + lam_kp * error)``,
     where ``integral`` is the dual ascent above, which damps the overshoot of a gate that responds
     late; by default ``lam_kp = 0.5``. It needs a cost form where a larger ``lam`` makes observing
