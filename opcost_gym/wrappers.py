@@ -22,7 +22,7 @@ from opcost_gym.pathways import Pathway, default_pathways, first_observing, firs
 
 __all__ = ["OpCostWrapper", "RandomGate", "MASKED_OBS", "ACTION_LAYOUTS", "RESERVED_KEYS", "TICKS_KEY", "SINCE_OBSERVED_KEY",
            "REWARD_EXT_KEY",
-           "REWARD_OPS_KEY", "OP_KEY", "OBSERVED_KEY", "ENERGY_KEY", "EPISODE_KEY", "episode_success"]
+           "REWARD_OPS_KEY", "OP_KEY", "OBSERVED_KEY", "ENERGY_KEY", "EPISODE_KEY", "episode_success", "FixedBeat"]
 
 MASKED_OBS = ("zeros", "last")
 ACTION_LAYOUTS = ("dict", "box")
@@ -37,6 +37,24 @@ _PLAIN_ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinar
 def episode_success(info: dict[str, Any]) -> float | None:
     """An episode's success from its last step's ``info["is_success"]``; ``None`` where the env reports none."""
     return float(info["is_success"]) if "is_success" in info else None
+
+
+class FixedBeat:
+    """A beat that predicts a fraction ``rate`` of the steps (``rate = 1 - 1/n``: every ``n``-th step
+    observes); ``restart`` draws its phase."""
+
+    def __init__(self, rate: float):
+        self.rate = rate
+        self.position = 0.0  # in periods
+
+    def restart(self, rng: np.random.Generator) -> None:
+        self.position = rng.random()
+
+    def predicts(self) -> bool:
+        """Whether the next step predicts; moves the beat on by a step."""
+        before = self.position
+        self.position += 1.0 - self.rate
+        return int(self.position) == int(before)
 
 
 class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -459,7 +477,6 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         if periodic and probabilities is not None:
             raise ValueError("periodic needs predict_probability: a beat of two pathways, not probabilities")
         self.periodic = bool(periodic)
-        self._position = 0.0  # the beat's, in periods
         if probabilities is None:
             if not 0.0 <= predict_probability <= 1.0:
                 raise ValueError(f"predict_probability must lie in [0, 1], actual value: {predict_probability!r}")
@@ -476,19 +493,18 @@ class RandomGate(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         self._cumulative = np.asarray(cumulative)
         chances = np.diff(self._cumulative, prepend=0.0)
         self.predict_probability = float(sum(c for c, op in zip(chances, self._ops) if not pathways[op].observes))
+        self._beat = FixedBeat(self.predict_probability)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
         if self.periodic:
-            self._position = self.np_random.random()
+            self._beat.restart(self.np_random)
         return obs, info
 
     def action(self, action):
         action = np.array(action)
-        if self.periodic:
-            before = self._position
-            self._position += 1.0 - self.predict_probability
-            action[0] = self._ops[0 if int(self._position) == int(before) else 1]
+        if self.periodic:  # self._ops: predicting, then observing
+            action[0] = self._ops[0 if self._beat.predicts() else 1]
         else:
             action[0] = self._ops[int(np.searchsorted(self._cumulative, self.np_random.random(), side="right"))]
         return action

@@ -41,7 +41,7 @@ def test_a_running_threshold_predicts_below_its_quantile_once_warm():
 def test_a_periodic_gate_observes_on_a_beat(rate, pattern):
     gate = PeriodicGate(rate)
     gate.reset(np.random.default_rng(0))
-    gate.position = 0.0  # the phase, drawn at reset
+    gate.beat.position = 0.0  # the phase, drawn at reset
     assert [gate.choose_next(None, None, None) for _ in pattern] == pattern
 
 

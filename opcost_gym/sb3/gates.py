@@ -26,7 +26,7 @@ from torch import nn
 
 from opcost_gym.pathways import first_observing, first_predicting
 from opcost_gym.sb3.policy import OpCostPolicy
-from opcost_gym.wrappers import REWARD_EXT_KEY, episode_success
+from opcost_gym.wrappers import REWARD_EXT_KEY, FixedBeat, episode_success
 
 __all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "RunningThreshold",
            "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "GATE_NAMES"]
@@ -94,14 +94,13 @@ class PeriodicGate:
 
     def __init__(self, rate: float):
         self.rate = _check_rate(rate)
+        self.beat = FixedBeat(self.rate)
 
     def reset(self, rng: np.random.Generator) -> None:
-        self.position = rng.random()
+        self.beat.restart(rng)
 
     def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
-        before = self.position
-        self.position += 1.0 - self.rate
-        return int(self.position) == int(before)
+        return self.beat.predicts()
 
 
 class HindsightGate:
