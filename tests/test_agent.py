@@ -21,7 +21,7 @@ import opcost_gym
 from opcost_gym import OpCostWrapper
 from opcost_gym.pathways import default_pathways
 from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
-from opcost_gym.sb3.policy import GatedActions, run_in_segments
+from opcost_gym.sb3.policy import KL_FLOOR, GatedActions, run_in_segments
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer, gae
 from opcost_gym.sb3.torch_layers import PerceptionEncoder
 from tests.envs import TickEnv
@@ -102,6 +102,44 @@ def test_the_gate_alone_reads_the_steps_since_observed_and_a_fork_starts_as_its_
     assert th.count_nonzero(fork.gate_net[0].weight[:, 8:]) == 0
 
 
+def test_the_gate_alone_reads_the_foreseen_error_and_a_fork_starts_as_its_base():
+    fork = make_policy(gate_reads_foreseen_error=True)
+    assert fork.gate_net[0].in_features == 8 + 1 and fork.error_net[0].in_features == 8
+    obs, hidden = batch([0, 0], [2, 1]), th.randn(1, 2, 8)
+    with th.no_grad():
+        before, _ = fork.get_distribution(obs, (hidden, hidden), th.zeros(2))
+        fork.error_net[-1].bias += 5.0
+        after, _ = fork.get_distribution(obs, (hidden, hidden), th.zeros(2))
+        assert not th.allclose(before.gate.probs, after.gate.probs)
+        th.testing.assert_close(before.actor[0].probs, after.actor[0].probs)
+        base = make_policy()
+        fork.load_base(base.state_dict())
+        forked, _ = fork.get_distribution(obs, (hidden, hidden), th.zeros(2))
+        based, _ = base.get_distribution(obs, (hidden, hidden), th.zeros(2))
+    th.testing.assert_close(forked.gate.probs, based.gate.probs)
+    assert th.count_nonzero(fork.gate_net[0].weight[:, 8:]) == 0
+    assert fork.error_net[-1].bias.item() != 0  # the base has no error_net: the fork's keeps its own
+
+
+def test_the_foreseen_error_trains_only_its_head_and_the_gate_only_on_its_output():
+    policy = make_policy(gate_reads_foreseen_error=True)
+    obs, starts = batch([1, 0, 1, 1], [0, 1, 2, 0]), th.tensor([1.0, 0.0, 0.0, 0.0])
+    latent, _, losses = policy.unroll(obs, th.zeros(1, 1, 8), starts)
+    assert losses.foresight > 0
+    foresight_grads = th.autograd.grad(losses.foresight, list(policy.parameters()), allow_unused=True)
+    trained = {name for (name, _), grad in zip(policy.named_parameters(), foresight_grads)
+               if grad is not None and grad.any()}
+    assert trained and all(name.startswith("error_net.") for name in trained)
+    gate_logits = policy._distribution(latent, obs).gate.logits
+    gate_grads = th.autograd.grad(gate_logits.sum(), list(policy.error_net.parameters()), allow_unused=True)
+    assert all(grad is None for grad in gate_grads)
+
+
+def test_the_foreseen_error_needs_the_replace_rule():
+    with pytest.raises(ValueError, match="^gate_reads_foreseen_error needs update_rule 'replace'"):
+        make_policy(update_rule="fused", gate_reads_foreseen_error=True)
+
+
 def test_observed_step_uses_the_encoder():
     policy = make_policy()
     encoder_rows = count_encoder_rows(policy)
@@ -142,20 +180,20 @@ def test_sequences_unroll_in_order():
     th.testing.assert_close(last[0, 0], h2[0])
 
 
-@pytest.mark.parametrize("update_rule", ["replace", "fused"])
+@pytest.mark.parametrize("update_rule, foresees", [("replace", False), ("fused", False), ("replace", True)])
 @pytest.mark.parametrize("observe_probability", [0.1, 0.5, 1.0])  # long predicted runs, short ones, none
-def test_unroll_matches_a_step_by_step_recursion_in_values_and_gradients(update_rule, observe_probability):
-    policy = make_policy(update_rule=update_rule)
+def test_unroll_matches_a_step_by_step_recursion_in_values_and_gradients(update_rule, foresees, observe_probability):
+    policy = make_policy(update_rule=update_rule, gate_reads_foreseen_error=foresees)
     generator = th.Generator().manual_seed(1)
     n_seq, steps = 3, 9
     observed = (th.rand(n_seq * steps, generator=generator) < observe_probability).float().tolist()
     obs = batch(observed, th.randint(0, 3, (n_seq * steps,), generator=generator).tolist(), tick=(1.0, 2.0, 5.0))
     starts = (th.rand(n_seq * steps, generator=generator) < 0.2).float()  # on predicted rows too
     hidden = th.randn(1, n_seq, 8, generator=generator)
-    latent, last, loss = policy.unroll(obs, hidden, starts)
-    fast_grads = th.autograd.grad(latent.square().sum() + loss, list(policy.parameters()), allow_unused=True)
+    latent, last, losses = policy.unroll(obs, hidden, starts)
+    fast_grads = th.autograd.grad(latent.square().sum() + sum(losses), list(policy.parameters()), allow_unused=True)
 
-    rows, errors = [], []
+    rows, errors, foresight_errors = [], [], []
     for seq in range(n_seq):
         h = hidden[0, seq : seq + 1]
         for row in range(seq * steps, (seq + 1) * steps):
@@ -165,14 +203,19 @@ def test_unroll_matches_a_step_by_step_recursion_in_values_and_gradients(update_
             predicted = policy.predictor(timing if update_rule == "replace" else th.cat([z, timing], 1), h)
             if update_rule == "replace" and observed[row] and not starts[row]:
                 errors.append(((predicted - z.detach()) ** 2).mean())
+                if foresees:
+                    realised = th.log(policy.actor_kl(z, predicted).detach() + KL_FLOOR)
+                    foresight_errors.append((policy.error_net(h.detach())[0] - realised) ** 2)
             h = z if update_rule == "replace" and observed[row] else predicted
             rows.append(h)
     expected = th.cat(rows)
     expected_loss = th.stack(errors).mean() if errors else th.zeros(())
-    plain_grads = th.autograd.grad(expected.square().sum() + expected_loss, list(policy.parameters()), allow_unused=True)
+    expected_foresight = th.cat(foresight_errors).mean() if foresight_errors else th.zeros(())
+    plain_grads = th.autograd.grad(expected.square().sum() + expected_loss + expected_foresight,
+                                   list(policy.parameters()), allow_unused=True)
     th.testing.assert_close(latent, expected)
     th.testing.assert_close(last[0], expected[steps - 1 :: steps])
-    th.testing.assert_close(loss, expected_loss)
+    th.testing.assert_close(losses, (expected_loss, expected_foresight))
     for fast, plain in zip(fast_grads, plain_grads):
         if plain is None:
             assert fast is None or not fast.any()
@@ -216,10 +259,11 @@ def test_prediction_loss_compares_the_predictor_with_the_encoding():
     policy = make_policy()
     obs = batch([1, 1], [0, 2])
     with th.no_grad():
-        _, _, loss = policy.unroll(obs, th.zeros(1, 1, 8), th.tensor([1.0, 0.0]))  # row 0 starts an episode
+        _, _, losses = policy.unroll(obs, th.zeros(1, 1, 8), th.tensor([1.0, 0.0]))  # row 0 starts an episode
         z = policy.encoder({"obs": obs["obs"]})
         predicted = policy.predictor(predictor_input(2, 0), z[:1])
-    th.testing.assert_close(loss, ((predicted - z[1:]) ** 2).mean())
+    th.testing.assert_close(losses.prediction, ((predicted - z[1:]) ** 2).mean())
+    assert losses.foresight == 0  # no error_net
 
 
 @pytest.mark.parametrize("detach_critics", [False, True])

@@ -3,6 +3,7 @@
 import csv
 import dataclasses
 import json
+import math
 import os
 import re
 import shutil
@@ -712,6 +713,10 @@ def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
         (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp ramps lam or a target_prediction in; it does not apply to min_success"),
         (("--min-success", 0.9, "--two-sided"), "two_sided holds a target_prediction from both sides: give --target-prediction"),
         (("--two-sided",), "two_sided holds a target_prediction from both sides: give --target-prediction"),
+        (("--gate-reads-foreseen-error", "--update-rule", "fused"), "gate_reads_foreseen_error needs algo "
+         "'opcost-ppo', update_rule 'replace' and the learned gate"),
+        (("--gate-reads-foreseen-error", "--algo", "recurrent-ppo"), "gate_reads_foreseen_error needs algo "
+         "'opcost-ppo', update_rule 'replace' and the learned gate"),
         (("--target-prediction", 0.5, "--lam-lr", 0), "lam_lr must be a finite number > 0, actual value: 0"),
         (("--target-prediction", 0.5, "--lam-kp", -1), "lam_kp must be a finite number >= 0, actual value: -1.0"),
     ],
@@ -767,6 +772,25 @@ def test_a_fork_whose_gate_counts_the_steps_since_observed_starts_from_the_base(
     assert all(th.equal(start[key], value) for key, value in base.items() if key != "gate_net.0.weight")
     assert th.equal(start["gate_net.0.weight"][:, :16], base["gate_net.0.weight"])
     assert start["gate_net.0.weight"].shape == (64, 16 + 5) and th.count_nonzero(start["gate_net.0.weight"][:, 16:]) == 0
+    assert invoke("eval", fork, "--episodes", 2).exit_code == 0
+
+
+def test_a_fork_whose_gate_reads_the_foreseen_error_starts_from_the_base_and_fits_the_head(base_run, tmp_path,
+                                                                                         monkeypatch):
+    fork = tmp_path / "fork"
+    with monkeypatch.context() as patch:
+        updates = parameters_at_updates(patch)
+        result = invoke("train", ENV, "--steps", 96, *TINY, "--from", base_run, "--bonus-after", 0,
+                        "--target-prediction", 0.5, "--gate-reads-foreseen-error", "--out", fork)
+    assert result.exit_code == 0, result.output
+    base, start = OpCostPPO.load(base_run / "model.zip").policy.state_dict(), updates[0]
+    assert all(th.equal(start[key], value) for key, value in base.items() if key != "gate_net.0.weight")
+    assert start["gate_net.0.weight"].shape == (64, 16 + 1) and th.count_nonzero(start["gate_net.0.weight"][:, 16:]) == 0
+    assert {key for key in start if key not in base} == {f"error_net.{i}.{p}" for i in (0, 2) for p in ("weight", "bias")}
+    with open(fork / "progress.csv") as f:
+        losses = [float(row["train/foresight_loss"]) for row in csv.DictReader(f) if row["train/foresight_loss"]]
+    assert losses and all(math.isfinite(loss) and loss > 0 for loss in losses)
+    assert OpCostPPO.load(fork / "model.zip").policy.gate_reads_foreseen_error
     assert invoke("eval", fork, "--episodes", 2).exit_code == 0
 
 
@@ -857,7 +881,7 @@ BAD_VALUES = {
     "curriculum_after": 2, "fork_from": "no/such/run", "gate": "oracle",
 }
 ANY_VALUE = {"env_id", "seed", "subprocess_envs", "asynchronous", "hold_gate", "detach_critics", "anneal_lr", "two_sided",
-             "random_gate_periodic"}  # the last two refused without their partner above
+             "random_gate_periodic", "gate_reads_foreseen_error"}  # the last three refused only beside other options (above)
 
 
 def test_every_train_option_given_a_bad_value_exits_2_in_one_line_and_makes_no_folder(tmp_path):

@@ -29,13 +29,14 @@ def samples(*, advantages, ext_advantages, returns, ext_returns, old_gate_log_pr
     )
 
 
-def outputs(*, gate_ratio, actor_ratio, data, gate_values, ext_values, gate_entropy, actor_entropy, prediction_loss):
+def outputs(*, gate_ratio, actor_ratio, data, gate_values, ext_values, gate_entropy, actor_entropy, prediction_loss,
+            foresight_loss=0.0):
     return StreamOutputs(
         gate_values=tensor(gate_values), ext_values=tensor(ext_values),
         gate_log_prob=data.old_gate_log_prob + th.log(tensor(gate_ratio)),
         actor_log_prob=data.old_actor_log_prob + th.log(tensor(actor_ratio)),
         gate_entropy=tensor(gate_entropy), actor_entropy=tensor(actor_entropy),
-        prediction_loss=tensor(prediction_loss),
+        prediction_loss=tensor(prediction_loss), foresight_loss=tensor(foresight_loss),
     )
 
 
@@ -55,6 +56,7 @@ OUT = outputs(
     gate_ratio=GATE_RATIO, actor_ratio=ACTOR_RATIO, data=DATA,
     gate_values=[0.5, 2.5, 2.0, 4.0, 0.0], ext_values=[1.0, -1.0, 0.0, 0.0, 0.0],
     gate_entropy=[0.6, 0.4, 0.5, 0.5, 9.0], actor_entropy=[1.0, 1.4, 0.8, 1.0, 9.0], prediction_loss=0.25,
+    foresight_loss=0.75,
 )
 COEFS = dict(clip_range=0.2, normalize_advantage=False, vf_coef=0.5, ent_coef=0.1, gate_ent_coef=0.3, prediction_coef=2.0)
 
@@ -104,8 +106,9 @@ def test_two_stream_loss_terms_and_total():
         "actor_clip_fraction": 0.75,
         "gate_clip_fraction": 1.0,
         "prediction_loss": 0.25,
+        "foresight_loss": 0.75,
         "approx_kl": np.mean([x - 1 - np.log(x) for x in (1.5 * 0.7, 0.5 * 1.3, 1.5 * 1.25, 1.1 * 0.5)]),
-        "loss": actor_policy + gate_policy + 0.5 * (gate_value + actor_value) - 0.1 * 1.05 - 0.3 * 0.5 + 2.0 * 0.25,
+        "loss": actor_policy + gate_policy + 0.5 * (gate_value + actor_value) - 0.1 * 1.05 - 0.3 * 0.5 + 2.0 * 0.25 + 0.75,
     }
     assert {key: value.item() for key, value in terms.items()} == pytest.approx(expected)
 

@@ -119,6 +119,10 @@ class TrainConfig:
     encoding (1: one step ahead), so that it holds over runs of predicted steps."""
     detach_critics: bool = False
     """Stop the value heads' gradient into the latent (as stock PPO's separate actor and critic)."""
+    gate_reads_foreseen_error: bool = False
+    """The gate reads, beside ``h_t``, a head's foresight of the error of predicting the coming step (the
+    log of the actor's KL), fitted by regression on every observed row; a fork may add it to a base
+    trained without it. ``opcost-ppo`` and the replace rule only."""
     sequence_length: int | None = None
     """Steps of each minibatch chunk, which must divide ``n_steps`` and ``batch_size`` (default: the
     smaller of the two, so a minibatch is one run of one env)."""
@@ -245,6 +249,10 @@ class TrainConfig:
             raise ValueError("two_sided holds a target_prediction from both sides: give --target-prediction")
         if self.bonus_ramp and constraints and constraints != ["target_prediction"]:
             raise ValueError(f"bonus_ramp ramps lam or a target_prediction in; it does not apply to {constraints[0]}")
+        if self.gate_reads_foreseen_error and (self.algo != "opcost-ppo" or self.update_rule != "replace"
+                                               or self.gate != "learned"):
+            raise ValueError("gate_reads_foreseen_error needs algo 'opcost-ppo', update_rule 'replace' and the "
+                             "learned gate (its head trains under OpCostPPO's loss)")
         if self.gate not in GATES:
             raise ValueError(f"gate must be one of {GATES}, actual value: {self.gate!r}")
         if self.gate == "foreseen":

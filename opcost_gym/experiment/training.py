@@ -300,6 +300,7 @@ def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
         device="cpu",
         policy_kwargs=dict(hidden_size=config.hidden_size, update_rule=config.update_rule,
                            prediction_horizon=config.prediction_horizon, detach_critics=config.detach_critics,
+                           gate_reads_foreseen_error=config.gate_reads_foreseen_error,
                            encoder_kwargs={"pixel_channels": tuple(config.pixel_channels),
                                            "pixel_dtype": config.pixel_dtype}),
     )

@@ -28,9 +28,10 @@ from torch.distributions import Categorical, Normal, kl_divergence
 from opcost_gym.sb3.torch_layers import PerceptionEncoder, mlp
 from opcost_gym.wrappers import RESERVED_KEYS, SINCE_OBSERVED_KEY, TICKS_KEY
 
-__all__ = ["OpCostPolicy", "UPDATE_RULES", "RolloutStep", "StreamOutputs", "training_spaces"]
+__all__ = ["OpCostPolicy", "UPDATE_RULES", "AuxiliaryLosses", "RolloutStep", "StreamOutputs", "training_spaces"]
 
 UPDATE_RULES = ("replace", "fused")
+KL_FLOOR = 1e-3  # added to the KL that error_net foresees, before its log
 
 
 class RolloutStep(NamedTuple):
@@ -44,6 +45,13 @@ class RolloutStep(NamedTuple):
     hidden: th.Tensor
 
 
+class AuxiliaryLosses(NamedTuple):
+    """The supervised losses of one pass: the predictor's, and the error head's (0 without one)."""
+
+    prediction: th.Tensor
+    foresight: th.Tensor
+
+
 class StreamOutputs(NamedTuple):
     """What the two-stream algorithm reads from one pass of the policy."""
 
@@ -54,6 +62,7 @@ class StreamOutputs(NamedTuple):
     gate_entropy: th.Tensor
     actor_entropy: th.Tensor
     prediction_loss: th.Tensor
+    foresight_loss: th.Tensor
 
 
 class GatedActions:
@@ -138,7 +147,9 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
     The predictor's input also holds the one-hot ``op``, which tells several observing pathways apart,
     and, where a time cost is random, the one-hot ``ticks`` the step took. Where the wrapper counts
     the steps since the last observation (``count_since_observed``), the gate reads that count
-    beside ``h_t``.
+    beside ``h_t``. With ``gate_reads_foreseen_error`` it also reads ``error_net(h_t)``, a head that
+    foresees the error of predicting the coming step (the log of the actor's KL on the prediction
+    from its KL on the encoding), fitted by regression on every observed row in training.
 
     ``f`` is a GRU cell. The gate (pathway of the next perception) and the actor (env action now) are
     heads on ``h_t``; ``value_net`` estimates the gate stream's return (the wrapper's scalar reward)
@@ -154,6 +165,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         hidden_size: Size of ``h`` (and of ``phi``'s latent).
         net_arch: Hidden layers of each head.
         update_rule: ``"replace"`` or ``"fused"``.
+        gate_reads_foreseen_error: Give the gate ``error_net``'s foreseen error as an input (replace rule;
+            the head trains under ``OpCostPPO``'s loss, its input and output detached).
         prediction_horizon: Steps over which the latent-prediction loss rolls the predictor on its own
             predictions from each encoding (1: one step ahead).
         detach_critics: The value heads read the latent with its gradient stopped, so that only the
@@ -179,6 +192,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         update_rule: str = "replace",
         prediction_horizon: int = 1,
         detach_critics: bool = False,
+        gate_reads_foreseen_error: bool = False,
         encoder_class: type[nn.Module] = PerceptionEncoder,
         encoder_kwargs: dict[str, Any] | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -199,6 +213,9 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             raise ValueError(f"update_rule must be one of {UPDATE_RULES}, actual value: {update_rule!r}")
         if use_sde:
             raise ValueError("use_sde must be False: OpCostPolicy's Gaussian actor has a state-independent std")
+        if gate_reads_foreseen_error and update_rule != "replace":
+            raise ValueError("gate_reads_foreseen_error needs update_rule 'replace': the fused cell has no "
+                             "prediction apart from the encoding")
         if not isinstance(prediction_horizon, int) or prediction_horizon < 1:
             raise ValueError(f"prediction_horizon must be an integer >= 1, actual value: {prediction_horizon!r}")
         BasePolicy.__init__(
@@ -214,6 +231,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.update_rule = update_rule
         self.prediction_horizon = prediction_horizon
         self.detach_critics = bool(detach_critics)
+        self.gate_reads_foreseen_error = bool(gate_reads_foreseen_error)
         self.lstm_hidden_state_shape = (1, 1, hidden_size)
 
         self.timing_keys = ["prev_action", "op"] + ([TICKS_KEY] if TICKS_KEY in observation_space.spaces else [])
@@ -236,6 +254,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         timing_dim = sum(spaces.flatdim(observation_space[key]) for key in self.timing_keys)
         self.predictor = nn.GRUCell(fused_input + timing_dim, hidden_size)
         gate_extra = sum(spaces.flatdim(observation_space[key]) for key in self.gate_keys)
+        self.error_net = mlp(hidden_size, self.net_arch, 1, 1.0) if self.gate_reads_foreseen_error else None
+        gate_extra += int(self.gate_reads_foreseen_error)
         self.gate_net = mlp(hidden_size + gate_extra, self.net_arch, n_pathways, 0.01)
         self.actor_net = mlp(hidden_size, self.net_arch, actor_outputs, 0.01)  # logits, or the Gaussian's means
         if continuous:
@@ -276,6 +296,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             update_rule=self.update_rule,
             prediction_horizon=self.prediction_horizon,
             detach_critics=self.detach_critics,
+            gate_reads_foreseen_error=self.gate_reads_foreseen_error,
             encoder_class=self.encoder_class,
             encoder_kwargs=self.encoder_kwargs,
             pathway_keys=self.pathway_keys,
@@ -302,15 +323,15 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         hidden: th.Tensor,
         episode_starts: th.Tensor,
         count: bool = False,
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    ) -> tuple[th.Tensor, th.Tensor, AuxiliaryLosses]:
         """Runs the update rule over a batch of sequences.
 
         ``obs`` rows are sequence-major: ``n_seq = hidden.shape[1]`` sequences of equal length. The
         encoder runs only on observed rows. Returns the hidden state of every row ``(rows, H)``, the
-        last one ``(1, n_seq, H)``, and the latent-prediction loss: with the replace rule, the mean
+        last one ``(1, n_seq, H)``, and the ``AuxiliaryLosses``: with the replace rule, the mean
         squared error of ``f(h_{t-1}, a_{t-1})`` against the stop-gradient ``phi(o_t)`` on observed
         rows that do not start an episode (0 where there are none, and under the fused rule, whose
-        cell sees ``phi(o_t)``).
+        cell sees ``phi(o_t)``), and ``error_net``'s on the same rows (``_foresight_loss``).
         """
         observed = obs["observed"].float().reshape(-1, 1)
         rows = observed.shape[0]
@@ -349,11 +370,14 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             latent = predicted_all
         h = latent.reshape(n_seq, steps, -1)[:, -1]
 
+        no_loss = th.zeros((), device=observed.device)
         if self.update_rule == "replace":
             prediction_loss = self._prediction_loss(predicted_all, z.detach(), cell_input, observed * keep, n_seq)
         else:
-            prediction_loss = th.zeros((), device=observed.device)
-        return latent, h.unsqueeze(0), prediction_loss
+            prediction_loss = no_loss
+        foresight_loss = no_loss if self.error_net is None else \
+            self._foresight_loss(latent, hidden[0], z, predicted_all, observed * keep, n_seq)
+        return latent, h.unsqueeze(0), AuxiliaryLosses(prediction_loss, foresight_loss)
 
     def _encode_views(self, obs: dict[str, th.Tensor], observed_rows: th.Tensor, rows: int, count: bool) -> th.Tensor:
         """The encoding of each observed row by the encoder of the pathway that ran there."""
@@ -394,6 +418,24 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
                 losses.append((error * valid).sum() / valid.sum())
         return th.stack(losses).mean() if losses else th.zeros((), device=predicted.device)
 
+    def _foresight_loss(self, latent: th.Tensor, initial: th.Tensor, encoded: th.Tensor, predicted: th.Tensor,
+                        targets: th.Tensor, n_seq: int) -> th.Tensor:
+        """The mean squared error of ``error_net`` on the state each ``targets`` row's prediction came from
+        (the row before's latent, or ``initial`` on a sequence's first row) against the log of the
+        actor's KL on that prediction from its KL on the row's encoding (``gates.realised_error``)."""
+        rows = targets[:, 0].nonzero(as_tuple=True)[0]
+        if not len(rows):
+            return th.zeros((), device=latent.device)
+        steps = len(latent) // n_seq
+        before = th.cat([initial.unsqueeze(1), latent.reshape(n_seq, steps, -1)[:, :-1]], dim=1).reshape(len(latent), -1)
+        with th.no_grad():
+            realised = th.log(self.actor_kl(encoded[rows], predicted[rows]) + KL_FLOOR)
+        return ((self.foreseen_error(before[rows]) - realised) ** 2).mean()
+
+    def foreseen_error(self, latent: th.Tensor) -> th.Tensor:
+        """``error_net``'s foresight, per row of ``latent`` (detached from it), of the log KL of predicting next."""
+        return self.error_net(latent.detach()).flatten()
+
     def set_gate_start(self, pathway: int, probability: float) -> None:
         """Sets the gate head's output bias so that an untrained gate (its last layer's weights are
         near 0) picks ``pathway`` with ``probability`` and the others evenly."""
@@ -407,7 +449,10 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
 
     def load_base(self, state_dict: dict[str, th.Tensor]) -> None:
         """Loads a base's parameters into a fork. Where the fork's gate reads inputs the base's did not
-        (``since_observed``), their weights start at 0, so the fork starts as the base."""
+        (``since_observed``, the foreseen error), their weights start at 0, so the fork starts as the
+        base; an ``error_net`` the base lacks keeps its fresh weights."""
+        state_dict = {**{key: value for key, value in self.state_dict().items() if key.startswith("error_net.")},
+                      **state_dict}
         first = "gate_net.0.weight"
         own = self.gate_net[0].weight
         if first in state_dict and state_dict[first].shape[1] < own.shape[1]:
@@ -417,12 +462,11 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.load_state_dict(state_dict)
 
     def _distribution(self, latent: th.Tensor, obs: dict[str, th.Tensor]) -> GatedActions:
-        gate_input = latent
-        if self.gate_keys:
-            extra = [preprocess_obs(obs[key], self.observation_space[key]).reshape(len(latent), -1)
-                     for key in self.gate_keys]
-            gate_input = th.cat([latent, *extra], dim=1)
-        gate = Categorical(logits=self.gate_net(gate_input), validate_args=False)
+        gate_inputs = [latent] + [preprocess_obs(obs[key], self.observation_space[key]).reshape(len(latent), -1)
+                                  for key in self.gate_keys]
+        if self.error_net is not None:
+            gate_inputs.append(self.foreseen_error(latent).detach().unsqueeze(1))
+        gate = Categorical(logits=self.gate_net(th.cat(gate_inputs, dim=1)), validate_args=False)
         return GatedActions(gate, self.actor_distribution(latent))
 
     def actor_logits(self, latent: th.Tensor) -> tuple[th.Tensor, ...]:
@@ -505,8 +549,8 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
 
     def evaluate_streams(self, obs, actions: th.Tensor, hidden: th.Tensor, episode_starts: th.Tensor) -> StreamOutputs:
         """Both streams' values, each head's log-probability and entropy of ``actions``, and the
-        latent-prediction loss."""
-        latent, _, prediction_loss = self.unroll(obs, hidden, episode_starts)
+        supervised losses."""
+        latent, _, losses = self.unroll(obs, hidden, episode_starts)
         distribution = self._distribution(latent, obs)
         gate_log_prob, actor_log_prob = distribution.head_log_probs(actions)
         gate_entropy, actor_entropy = distribution.head_entropies()
@@ -518,5 +562,6 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
             actor_log_prob=actor_log_prob,
             gate_entropy=gate_entropy,
             actor_entropy=actor_entropy,
-            prediction_loss=prediction_loss,
+            prediction_loss=losses.prediction,
+            foresight_loss=losses.foresight,
         )

@@ -221,7 +221,8 @@ def two_stream_loss(
     The actor is clipped on its own log-probability with the actor stream's advantages, the gate on
     its own with the gate stream's; ``value_net`` is fitted to the gate stream's returns and
     ``ext_value_net`` to the actor stream's. Without ``train_gate`` (a held gate) the gate's policy
-    and entropy terms are left out of the loss. ``approx_kl`` is of the joint action."""
+    and entropy terms are left out of the loss. ``error_net``'s foresight loss, where the gate reads
+    it, adds at weight 1 (only that head trains on it). ``approx_kl`` is of the joint action."""
     mask = data.mask > 1e-8
     actor_loss, actor_clip = clipped_surrogate(
         out.actor_log_prob, data.old_actor_log_prob, data.ext_advantages, mask, clip_range, normalize_advantage
@@ -238,6 +239,7 @@ def two_stream_loss(
         + vf_coef * (gate_value_loss + actor_value_loss)
         - ent_coef * actor_entropy
         + prediction_coef * out.prediction_loss
+        + out.foresight_loss
     )
     if train_gate:
         loss = loss + gate_loss - gate_ent_coef * gate_entropy
@@ -255,6 +257,7 @@ def two_stream_loss(
         "actor_clip_fraction": actor_clip,
         "gate_clip_fraction": gate_clip,
         "prediction_loss": out.prediction_loss,
+        "foresight_loss": out.foresight_loss,
         "approx_kl": approx_kl,
     }
 
