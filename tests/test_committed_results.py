@@ -11,6 +11,9 @@ from opcost_gym.experiment import RunFolder, evaluate
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 RUNS = sorted(path.parent for path in RESULTS.rglob("model.zip") if "checkpoints" not in path.parts)
+# eval.json of runs under dynamic_obstacles_seeds/, evaluated again on 500 other episodes
+MORE_EPISODES = RESULTS / "dynamic_obstacles_seeds" / "eval_500_episodes"
+REEVALUATIONS = sorted(MORE_EPISODES.rglob("*.json"))
 
 
 def strings(value):
@@ -36,7 +39,17 @@ def test_committed_json_holds_no_absolute_path():
 @pytest.mark.slow
 @pytest.mark.parametrize("run", RUNS, ids=[str(run.relative_to(RESULTS)) for run in RUNS])
 def test_committed_model_re_evaluates_to_its_eval_json(run, tmp_path):
-    committed = RunFolder(run).read_eval()
+    assert_re_evaluates(run, RunFolder(run).read_eval(), tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("saved", REEVALUATIONS, ids=[str(path.relative_to(MORE_EPISODES)) for path in REEVALUATIONS])
+def test_committed_model_re_evaluates_to_its_evaluation_on_more_episodes(saved, tmp_path):
+    run = MORE_EPISODES.parent / saved.relative_to(MORE_EPISODES).with_suffix("")
+    assert_re_evaluates(run, json.loads(saved.read_text()), tmp_path)
+
+
+def assert_re_evaluates(run: Path, committed: dict, tmp_path: Path) -> None:
     copy = tmp_path / run.name
     copy.mkdir()
     for name in ("config.json", "model.zip", "gate.pt"):
