@@ -124,7 +124,7 @@ def test_the_gate_alone_reads_the_foreseen_error_and_a_fork_starts_as_its_base()
 def test_the_foreseen_error_trains_only_its_head_and_the_gate_only_on_its_output():
     policy = make_policy(gate_reads_foreseen_error=True)
     obs, starts = batch([1, 0, 1, 1], [0, 1, 2, 0]), th.tensor([1.0, 0.0, 0.0, 0.0])
-    latent, _, losses = policy.unroll(obs, th.zeros(1, 1, 8), starts)
+    latent, _, losses = policy.unroll(obs, th.zeros(1, 1, 8), starts, losses=True)
     assert losses.foresight > 0
     foresight_grads = th.autograd.grad(losses.foresight, list(policy.parameters()), allow_unused=True)
     trained = {name for (name, _), grad in zip(policy.named_parameters(), foresight_grads)
@@ -190,7 +190,8 @@ def test_unroll_matches_a_step_by_step_recursion_in_values_and_gradients(update_
     obs = batch(observed, th.randint(0, 3, (n_seq * steps,), generator=generator).tolist(), tick=(1.0, 2.0, 5.0))
     starts = (th.rand(n_seq * steps, generator=generator) < 0.2).float()  # on predicted rows too
     hidden = th.randn(1, n_seq, 8, generator=generator)
-    latent, last, losses = policy.unroll(obs, hidden, starts)
+    latent, last, losses = policy.unroll(obs, hidden, starts, losses=True)
+    assert not any(policy.unroll(obs, hidden, starts)[2])  # zeros unless asked for
     fast_grads = th.autograd.grad(latent.square().sum() + sum(losses), list(policy.parameters()), allow_unused=True)
 
     rows, errors, foresight_errors = [], [], []
@@ -259,7 +260,7 @@ def test_prediction_loss_compares_the_predictor_with_the_encoding():
     policy = make_policy()
     obs = batch([1, 1], [0, 2])
     with th.no_grad():
-        _, _, losses = policy.unroll(obs, th.zeros(1, 1, 8), th.tensor([1.0, 0.0]))  # row 0 starts an episode
+        _, _, losses = policy.unroll(obs, th.zeros(1, 1, 8), th.tensor([1.0, 0.0]), losses=True)  # row 0 starts an episode
         z = policy.encoder({"obs": obs["obs"]})
         predicted = policy.predictor(predictor_input(2, 0), z[:1])
     th.testing.assert_close(losses.prediction, ((predicted - z[1:]) ** 2).mean())

@@ -323,15 +323,17 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         hidden: th.Tensor,
         episode_starts: th.Tensor,
         count: bool = False,
+        losses: bool = False,
     ) -> tuple[th.Tensor, th.Tensor, AuxiliaryLosses]:
         """Runs the update rule over a batch of sequences.
 
         ``obs`` rows are sequence-major: ``n_seq = hidden.shape[1]`` sequences of equal length. The
         encoder runs only on observed rows. Returns the hidden state of every row ``(rows, H)``, the
-        last one ``(1, n_seq, H)``, and the ``AuxiliaryLosses``: with the replace rule, the mean
-        squared error of ``f(h_{t-1}, a_{t-1})`` against the stop-gradient ``phi(o_t)`` on observed
-        rows that do not start an episode (0 where there are none, and under the fused rule, whose
-        cell sees ``phi(o_t)``), and ``error_net``'s on the same rows (``_foresight_loss``).
+        last one ``(1, n_seq, H)``, and the ``AuxiliaryLosses``, zeros unless ``losses`` (only an
+        update reads them): with the replace rule, the mean squared error of ``f(h_{t-1}, a_{t-1})``
+        against the stop-gradient ``phi(o_t)`` on observed rows that do not start an episode (0 where
+        there are none, and under the fused rule, whose cell sees ``phi(o_t)``), and ``error_net``'s
+        on the same rows (``_foresight_loss``).
         """
         observed = obs["observed"].float().reshape(-1, 1)
         rows = observed.shape[0]
@@ -371,11 +373,11 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         h = latent.reshape(n_seq, steps, -1)[:, -1]
 
         no_loss = th.zeros((), device=observed.device)
-        if self.update_rule == "replace":
+        if losses and self.update_rule == "replace":
             prediction_loss = self._prediction_loss(predicted_all, z.detach(), cell_input, observed * keep, n_seq)
         else:
             prediction_loss = no_loss
-        foresight_loss = no_loss if self.error_net is None else \
+        foresight_loss = no_loss if self.error_net is None or not losses else \
             self._foresight_loss(latent, hidden[0], z, predicted_all, observed * keep, n_seq)
         return latent, h.unsqueeze(0), AuxiliaryLosses(prediction_loss, foresight_loss)
 
@@ -550,7 +552,7 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
     def evaluate_streams(self, obs, actions: th.Tensor, hidden: th.Tensor, episode_starts: th.Tensor) -> StreamOutputs:
         """Both streams' values, each head's log-probability and entropy of ``actions``, and the
         supervised losses."""
-        latent, _, losses = self.unroll(obs, hidden, episode_starts)
+        latent, _, losses = self.unroll(obs, hidden, episode_starts, losses=True)
         distribution = self._distribution(latent, obs)
         gate_log_prob, actor_log_prob = distribution.head_log_probs(actions)
         gate_entropy, actor_entropy = distribution.head_entropies()
