@@ -256,8 +256,9 @@ def frontier_command(
     out: Path = typer.Option(..., help="frontier folder (a stopped frontier picks up where it was)"),
     rate: Optional[list[float]] = typer.Option(None, help="a prediction rate for every gate; repeat for several "
                                                "(default: frontier.DEFAULT_RATES)"),
-    gate: Optional[list[str]] = typer.Option(None, help="a reference gate: coin, periodic, foreseen, hindsight-kl "
-                                             "or hindsight-latent; repeat for several (default: all)"),
+    gate: Optional[list[str]] = typer.Option(None, help="a reference gate: coin, periodic, foreseen, hindsight-kl, "
+                                             "hindsight-latent or expected-kl (copies the env on every step); repeat "
+                                             "for several (default: all but expected-kl)"),
     learned: list[str] = typer.Option([], help="NAME=DIR,DIR: a line of learned-gate forks, each DIR a setting's "
                                       "evaluated seed runs; repeat for several lines"),
     episodes: int = typer.Option(100, min=1, help="episodes per gate, rate and run"),
@@ -269,7 +270,7 @@ def frontier_command(
     models, on the same episodes, and tabulate and draw success against prediction rate."""
     from opcost_gym.experiment import use_threads
     from opcost_gym.experiment.frontier import DEFAULT_RATES, gate_frontier
-    from opcost_gym.sb3.gates import GATE_NAMES
+    from opcost_gym.sb3.gates import DEFAULT_GATES
 
     use_threads(threads)
     lines = {}
@@ -280,7 +281,7 @@ def frontier_command(
         lines[name] = [Path(folder) for folder in folders.split(",")]
     from opcost_gym.experiment.evaluation import EVAL_SEED
 
-    _guard(lambda: gate_frontier(runs, out, rates=rate or DEFAULT_RATES, gates=gate or GATE_NAMES, episodes=episodes,
+    _guard(lambda: gate_frontier(runs, out, rates=rate or DEFAULT_RATES, gates=gate or DEFAULT_GATES, episodes=episodes,
                                  seed=EVAL_SEED if seed is None else seed, learned=lines,
                                  title=title), bad_input=(ValueError,))
     typer.echo((out / "frontier.md").read_text())

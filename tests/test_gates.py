@@ -1,6 +1,7 @@
 """Reference gates, the foreseen-error gate in training, and the frontier over them."""
 
 import json
+import threading
 
 import numpy as np
 import pytest
@@ -11,10 +12,11 @@ from typer.testing import CliRunner
 from opcost_gym import OpCostWrapper
 from opcost_gym.cli import app
 from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, load_model, read_traces, train
+from opcost_gym.experiment.config import make_env
 from opcost_gym.experiment.frontier import energy_per_success, gate_frontier
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
-from opcost_gym.sb3.gates import (CoinGate, ForeseenError, ForeseenErrorGate, HindsightGate, PeriodicGate,
-                                  RunningThreshold, fit_foreseen_error, play, realised_error)
+from opcost_gym.sb3.gates import (CoinGate, ExpectedErrorGate, ForeseenError, ForeseenErrorGate, HindsightGate,
+                                  PeriodicGate, RunningThreshold, fit_foreseen_error, play, realised_error)
 from tests.envs import TickEnv
 
 ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
@@ -100,6 +102,46 @@ def test_a_hindsight_gate_observes_every_step_and_picks_the_latent():
         play(model, OpCostWrapper(TickEnv(), k=2, asynchronous=True), HindsightGate(0.5), episodes=1, seed=0)
     with pytest.raises(ValueError, match="^score must be one of"):
         HindsightGate(0.5, "loss")
+
+
+@pytest.mark.parametrize("score", ["kl", "latent"])
+def test_an_expected_error_gate_on_a_deterministic_env_chooses_as_the_hindsight_gate(score):
+    model = tick_model()
+    env = OpCostWrapper(TickEnv(terminate_at=9))
+    expected = play(model, env, ExpectedErrorGate(env, 0.5, samples=1, score=score), episodes=4, seed=0)
+    hindsight = play(model, env, HindsightGate(0.5, score), episodes=4, seed=0)
+    assert expected == hindsight  # every draw of the coming step is the step itself
+    assert 0 < sum(e["predicted"] for e in expected) < sum(e["steps"] for e in expected)
+
+
+def test_an_expected_error_gate_draws_the_coming_step_from_copies_and_leaves_the_played_env_alone(base):
+    model = load_model(base)
+    env = make_env(RunFolder(base).read_config())
+    never = play(model, env, ExpectedErrorGate(env, 0.0, samples=3), episodes=3, seed=7)
+    assert never == play(model, env, HindsightGate(0.0), episodes=3, seed=7)  # both always observe
+    half = play(model, env, ExpectedErrorGate(env, 0.5, samples=3), episodes=3, seed=7)
+    assert 0 < sum(e["predicted"] for e in half) < sum(e["steps"] for e in half)
+    obs, _ = env.reset(seed=0)
+    latent, _, _ = model.policy.unroll(model.policy.obs_to_tensor(obs)[0], th.zeros(1, 1, 16), th.ones(1))
+
+    def draws(seed):
+        gate = ExpectedErrorGate(env, 0.5, samples=1, seed=seed)
+        return [gate.expected_error(model.policy, latent, np.array([2])).item() for _ in range(8)]
+
+    assert draws(0) == draws(0) and len(set(draws(0))) > 1  # the obstacles' moves differ from draw to draw
+
+
+def test_an_expected_error_gate_refuses_what_it_cannot_copy_or_sample():
+    env = OpCostWrapper(TickEnv())
+    with pytest.raises(ValueError, match=r"^samples must be an integer >= 1, actual value: 0$"):
+        ExpectedErrorGate(env, 0.5, samples=0)
+    with pytest.raises(ValueError, match="^score must be one of"):
+        ExpectedErrorGate(env, 0.5, score="loss")
+    with pytest.raises(ValueError, match="^an expected-error gate needs synchronous pathways of one tick each"):
+        ExpectedErrorGate(OpCostWrapper(TickEnv(), k=2, asynchronous=True), 0.5)
+    env.unwrapped.lock = threading.Lock()
+    with pytest.raises(ValueError, match="^an expected-error gate needs an env that copy.deepcopy copies: "):
+        ExpectedErrorGate(env, 0.5)
 
 
 def test_a_foreseen_error_head_fits_and_its_gate_survives_a_save(tmp_path):

@@ -29,8 +29,8 @@ from opcost_gym.experiment.plots import frontier
 from opcost_gym.experiment.run_folder import RunError, RunFolder, write_atomic
 from opcost_gym.experiment.seeds import over_seeds
 from opcost_gym.experiment.training import load_model
-from opcost_gym.sb3.gates import (GATE_NAMES, CoinGate, ForeseenErrorGate, HindsightGate, PeriodicGate,
-                                  fit_foreseen_error, play)
+from opcost_gym.sb3.gates import (DEFAULT_GATES, GATE_NAMES, CoinGate, ExpectedErrorGate, ForeseenErrorGate,
+                                  HindsightGate, PeriodicGate, fit_foreseen_error, play)
 
 __all__ = ["gate_frontier", "energy_per_success", "over_seed_runs", "DEFAULT_RATES"]
 
@@ -66,13 +66,15 @@ def _env_of(run: RunFolder) -> gym.Env:
     return make_env(config, random_gate=False, **family_of(config.env_id).trace_kwargs)
 
 
-def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int):
+def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int, played: gym.Env):
     if name == "coin":
         return CoinGate(rate)
     if name == "periodic":
         return PeriodicGate(rate)
     if name.startswith("hindsight-"):
         return HindsightGate(rate, name.removeprefix("hindsight-"))
+    if name.startswith("expected-"):
+        return ExpectedErrorGate(played, rate, score=name.removeprefix("expected-"), seed=seed)
     if cell.gate_file.is_file():
         return ForeseenErrorGate.load(cell.gate_file)
     env = _env_of(run)
@@ -91,7 +93,7 @@ def _report(episodes: list[dict[str, Any]], env_id: str, gate: str, rate: float,
     return report
 
 
-def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_NAMES, episodes: int = 100,
+def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=DEFAULT_GATES, episodes: int = 100,
                   seed: int = EVAL_SEED, learned: dict[str, list[Path]] | None = None, title: str = "") -> dict[str, Any]:
     """Plays each gate of ``gates`` at each of ``rates`` on each run's model (the runs are seeds of one
     setting: bases, or forks), ``episodes`` episodes reset with ``seed + i``, and writes ``out/frontier.md``,
@@ -120,7 +122,7 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=GATE_N
         model = models.setdefault(folder.path, load_model(folder))
         config = folder.read_config()
         env = _StepFacts(_env_of(folder))
-        played = play(model, env, _gate(gate, rate, model, folder, cell, config.seed), episodes, seed=seed)
+        played = play(model, env, _gate(gate, rate, model, folder, cell, config.seed, env.env), episodes, seed=seed)
         env.close()
         cell.path.mkdir(parents=True, exist_ok=True)
         steps = [{"episode": i, "step": t, "observed": observed}

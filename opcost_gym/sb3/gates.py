@@ -8,6 +8,8 @@ state comes from the encoder or the predictor.
   prediction would change the actor's choice (deployable); ``fit_foreseen_error`` trains the head.
 * ``HindsightGate``: sees both the encoding and the prediction at every step and predicts where they
   differ least, by the actor's KL or the latent error (evaluation only: the bound).
+* ``ExpectedErrorGate``: predicts where the error is least on average over draws of the coming step
+  from copies of the env (evaluation only: the bound of a gate that foresees the error).
 * ``play``: episodes of a model under a gate, with each one's success, prediction rate and energy.
 
 A rated gate predicts a fraction ``rate`` of the steps; ``RunningThreshold`` sets its threshold at
@@ -16,6 +18,7 @@ that quantile of the recent scores, so the rate holds by construction, with no d
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from typing import Any, Protocol
 
@@ -28,11 +31,12 @@ from opcost_gym.pathways import first_observing, first_predicting
 from opcost_gym.sb3.policy import OpCostPolicy
 from opcost_gym.wrappers import REWARD_EXT_KEY, FixedBeat, episode_success
 
-__all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "RunningThreshold",
-           "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "GATE_NAMES"]
+__all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate", "RunningThreshold",
+           "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "GATE_NAMES", "DEFAULT_GATES"]
 
 HINDSIGHT_SCORES = ("kl", "latent")
-GATE_NAMES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
+DEFAULT_GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
+GATE_NAMES = (*DEFAULT_GATES, "expected-kl")  # the last copies the env on every step: asked for by name
 
 
 def _check_rate(rate: float) -> float:
@@ -125,6 +129,57 @@ class HindsightGate:
 
     def choose_seen(self, policy: OpCostPolicy, encoded: th.Tensor, predicted: th.Tensor) -> bool:
         return bool(self.threshold.predicts(realised_error(policy, encoded, predicted, self.score).numpy())[0])
+
+
+class ExpectedErrorGate:
+    """Predicts where the coming prediction's error (``score``, as ``HindsightGate`` measures it),
+    averaged over ``samples`` draws of the coming step, is at most the ``rate`` quantile of its recent
+    scores. Each draw steps a ``copy.deepcopy`` of ``env``, the env being played, its ``np_random``
+    reseeded, with the chosen action. Evaluation only: it reads the env's dynamics but never the
+    observation to come, so it chooses as a perfect ``ForeseenError`` head would; it is the bound of a
+    gate that foresees the error, as ``HindsightGate`` is the bound of any gate. Needs synchronous
+    pathways and an env whose randomness is its ``np_random``."""
+
+    hindsight = False
+
+    def __init__(self, env: gym.Env, rate: float, samples: int = 16, score: str = "kl", window: int = 1000,
+                 seed: int = 0):
+        if score not in HINDSIGHT_SCORES:
+            raise ValueError(f"score must be one of {HINDSIGHT_SCORES}, actual value: {score!r}")
+        if not isinstance(samples, int) or samples < 1:
+            raise ValueError(f"samples must be an integer >= 1, actual value: {samples!r}")
+        pathways = env.get_wrapper_attr("pathways")
+        if any(p.random_time or p.max_ticks != 1 for p in pathways):
+            raise ValueError("an expected-error gate needs synchronous pathways of one tick each: its copies observe")
+        try:
+            copy.deepcopy(env)
+        except Exception as error:
+            raise ValueError(f"an expected-error gate needs an env that copy.deepcopy copies: {error}") from error
+        self.env, self.samples, self.score = env, samples, score
+        self.observe, self.predict = first_observing(pathways), first_predicting(pathways)
+        self.threshold = RunningThreshold(rate, window)
+        self.draws = np.random.default_rng(seed)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
+        return bool(self.threshold.predicts(self.expected_error(policy, hidden, action).numpy())[0])
+
+    def expected_error(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> th.Tensor:
+        """The mean over the draws of the error of predicting the step after ``hidden`` and ``action``."""
+        draws = []
+        for _ in range(self.samples):
+            future = copy.deepcopy(self.env)
+            future.unwrapped.np_random = np.random.default_rng(self.draws.integers(2**63))
+            draws.append(future.step(np.array([self.observe, *action]))[0])
+        obs = policy.obs_to_tensor({key: np.stack([d[key] for d in draws]) for key in draws[0]})[0]
+        state = hidden.reshape(1, 1, -1).expand(1, self.samples, -1).contiguous()
+        starts = th.zeros(self.samples)
+        with th.inference_mode():
+            encoded, _, _ = policy.unroll(obs, state, starts)
+            predicted, _, _ = policy.unroll(_as_predicted(obs, self.predict), state, starts)
+            return realised_error(policy, encoded, predicted, self.score).mean().reshape(1)
 
 
 def realised_error(policy: OpCostPolicy, encoded: th.Tensor, predicted: th.Tensor, score: str = "kl") -> th.Tensor:
@@ -224,9 +279,7 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
                 obs_tensor = policy.obs_to_tensor(obs)[0]
                 if gate.hindsight:
                     encoded, encoded_hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)
-                    predicted_obs = {**obs_tensor, "observed": th.zeros_like(obs_tensor["observed"]),
-                                     "op": th.full_like(obs_tensor["op"], predict)}
-                    prediction, prediction_hidden, _ = policy.unroll(predicted_obs, hidden, start)
+                    prediction, prediction_hidden, _ = policy.unroll(_as_predicted(obs_tensor, predict), hidden, start)
                     if record is not None:
                         record(latent, action, encoded, prediction)
                     if gate.choose_seen(policy, encoded, prediction):
@@ -242,6 +295,11 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
                             "predicted": predicted, "prediction_rate": predicted / steps, "energy": energy,
                             "observed": observed})
     return results
+
+
+def _as_predicted(obs: dict[str, th.Tensor], predict: int) -> dict[str, th.Tensor]:
+    """``obs`` as the predicting pathway ``predict`` would have returned it: nothing observed."""
+    return {**obs, "observed": th.zeros_like(obs["observed"]), "op": th.full_like(obs["op"], predict)}
 
 
 def _sample_action(policy: OpCostPolicy, latent: th.Tensor, rng: np.random.Generator) -> np.ndarray:
