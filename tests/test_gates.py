@@ -131,6 +131,19 @@ def test_an_expected_error_gate_draws_the_coming_step_from_copies_and_leaves_the
     assert draws(0) == draws(0) and len(set(draws(0))) > 1  # the obstacles' moves differ from draw to draw
 
 
+def test_a_foreseen_error_head_fitted_on_the_expected_error_of_a_deterministic_env_is_the_one_fitted_on_the_realised():
+    model = tick_model()
+    env = OpCostWrapper(TickEnv(terminate_at=9))
+    th.manual_seed(0)  # the head's first weights
+    realised = fit_foreseen_error(model, env, 0.5, episodes=3, rounds=2, epochs=2)
+    th.manual_seed(0)
+    expected = fit_foreseen_error(model, env, 0.5, episodes=3, rounds=2, epochs=2, target="expected", samples=1)
+    for name, value in realised.state_dict().items():
+        th.testing.assert_close(expected.state_dict()[name], value, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"^target must be one of \('realised', 'expected'\), actual value: 'mean'$"):
+        fit_foreseen_error(model, env, 0.5, target="mean")
+
+
 def test_an_expected_error_gate_refuses_what_it_cannot_copy_or_sample():
     env = OpCostWrapper(TickEnv())
     with pytest.raises(ValueError, match=r"^samples must be an integer >= 1, actual value: 0$"):

@@ -78,7 +78,8 @@ def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: 
     if cell.gate_file.is_file():
         return ForeseenErrorGate.load(cell.gate_file)
     env = _env_of(run)
-    gate = ForeseenErrorGate(fit_foreseen_error(model, env, rate, seed=seed), rate)
+    target = "expected" if name == "foreseen-expected" else "realised"
+    gate = ForeseenErrorGate(fit_foreseen_error(model, env, rate, seed=seed, target=target), rate)
     env.close()
     cell.path.mkdir(parents=True, exist_ok=True)
     gate.save(cell.gate_file)

@@ -5,7 +5,8 @@ state comes from the encoder or the predictor.
 
 * ``CoinGate`` and ``PeriodicGate``: the floor, deciding without looking (deployable).
 * ``ForeseenErrorGate``: observes where a regression head on ``(h_t, a_t)`` foresees that the coming
-  prediction would change the actor's choice (deployable); ``fit_foreseen_error`` trains the head.
+  prediction would change the actor's choice (deployable); ``fit_foreseen_error`` trains the head, on
+  the realised error or on the ``ExpectedErrorGate``'s.
 * ``HindsightGate``: sees both the encoding and the prediction at every step and predicts where they
   differ least, by the actor's KL or the latent error (evaluation only: the bound).
 * ``ExpectedErrorGate``: predicts where the error is least on average over draws of the coming step
@@ -32,11 +33,12 @@ from opcost_gym.sb3.policy import OpCostPolicy
 from opcost_gym.wrappers import REWARD_EXT_KEY, FixedBeat, episode_success
 
 __all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate", "RunningThreshold",
-           "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "GATE_NAMES", "DEFAULT_GATES"]
+           "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "FORESEEN_TARGETS", "GATE_NAMES",
+           "DEFAULT_GATES"]
 
 HINDSIGHT_SCORES = ("kl", "latent")
 DEFAULT_GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
-GATE_NAMES = (*DEFAULT_GATES, "expected-kl")  # the last copies the env on every step: asked for by name
+GATE_NAMES = (*DEFAULT_GATES, "expected-kl", "foreseen-expected")  # these copy the env on every step: asked for by name
 
 
 def _check_rate(rate: float) -> float:
@@ -316,26 +318,40 @@ def _probs(logits: th.Tensor) -> np.ndarray:
     return probs / probs.sum()
 
 
+FORESEEN_TARGETS = ("realised", "expected")
+
+
 def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, rounds: int = 2, epochs: int = 30,
-                       seed: int = 0, score: str = "kl") -> ForeseenError:
-    """Trains a ``ForeseenError`` head for ``model`` by regression on the realised error (``score``) of
-    every step, over ``rounds`` rounds of ``episodes`` episodes on ``env`` in which the env observes
-    every step: the first with the latents chosen by a ``HindsightGate`` at ``rate``, each later one by
-    the head fitted so far, so that it also learns the states its own choices lead to."""
+                       seed: int = 0, score: str = "kl", target: str = "realised", samples: int = 16) -> ForeseenError:
+    """Trains a ``ForeseenError`` head for ``model`` by regression on the error (``score``) of every step,
+    over ``rounds`` rounds of ``episodes`` episodes on ``env``: the first with the latents chosen by
+    the ``target``'s gate at ``rate``, each later one by the head fitted so far, so that it also learns
+    the states its own choices lead to. ``target`` is what each step's error is read from:
+    ``"realised"``, its realised error, the env observing every step (a ``HindsightGate``); or
+    ``"expected"``, its mean error over ``samples`` draws from copies of ``env`` (an
+    ``ExpectedErrorGate``, for envs that ``copy.deepcopy`` copies), a target without the noise of one
+    draw."""
     policy: OpCostPolicy = model.policy
     if policy.continuous:
         raise ValueError("fit_foreseen_error needs discrete env actions (its head reads them one-hot)")
+    if target not in FORESEEN_TARGETS:
+        raise ValueError(f"target must be one of {FORESEEN_TARGETS}, actual value: {target!r}")
     head = ForeseenError(policy.hidden_size, list(policy.action_space.nvec[1:]))
     optimizer = th.optim.Adam(head.parameters(), lr=3e-3)
     features, targets = [], []
 
-    def record(hidden, action, encoded, predicted):
+    def record(hidden, action, error):
         features.append(head.features(hidden, th.as_tensor(action[None])))
-        targets.append(realised_error(policy, encoded, predicted, score))
+        targets.append(error)
 
-    behaviour: Any = HindsightGate(rate, score)
+    def record_seen(hidden, action, encoded, predicted):
+        record(hidden, action, realised_error(policy, encoded, predicted, score))
+
+    expected = target == "expected"
+    oracle = ExpectedErrorGate(env, rate, samples, score, seed=seed) if expected else None
+    behaviour: Any = _Distilling(oracle, None, record) if expected else HindsightGate(rate, score)
     for round_ in range(rounds):
-        play(model, env, behaviour, episodes, seed=seed + round_ * episodes, record=record)
+        play(model, env, behaviour, episodes, seed=seed + round_ * episodes, record=None if expected else record_seen)
         x, y = th.cat(features), th.cat(targets)
         generator = th.Generator().manual_seed(seed + round_)
         for _ in range(epochs):
@@ -344,8 +360,28 @@ def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, ro
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
-        behaviour = _SeenForeseen(head, rate)
+        behaviour = _Distilling(oracle, ForeseenErrorGate(head, rate), record) if expected else _SeenForeseen(head, rate)
     return head.eval()
+
+
+class _Distilling:
+    """Plays ``gate`` (the ``oracle``'s own choice where ``None``) and records, at every step, the
+    ``oracle``'s expected error, so that rounds of ``fit_foreseen_error`` regress on it."""
+
+    hindsight = False
+
+    def __init__(self, oracle: ExpectedErrorGate, gate: ForeseenErrorGate | None, record):
+        self.oracle, self.gate, self.record = oracle, gate, record
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
+        error = self.oracle.expected_error(policy, hidden, action)
+        self.record(hidden, action, error)
+        if self.gate is None:
+            return bool(self.oracle.threshold.predicts(error.numpy())[0])
+        return bool(self.gate.choose_next(policy, hidden, action)[0])
 
 
 class _SeenForeseen:
