@@ -37,6 +37,7 @@ __all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "Ex
            "DEFAULT_GATES"]
 
 HINDSIGHT_SCORES = ("kl", "latent")
+FORESEEN_TARGETS = ("realised", "expected")
 DEFAULT_GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
 GATE_NAMES = (*DEFAULT_GATES, "expected-kl", "foreseen-expected")  # these copy the env on every step: asked for by name
 
@@ -316,9 +317,6 @@ def _sample_action(policy: OpCostPolicy, latent: th.Tensor, rng: np.random.Gener
 def _probs(logits: th.Tensor) -> np.ndarray:
     probs = th.softmax(logits[0].double(), dim=0).numpy()
     return probs / probs.sum()
-
-
-FORESEEN_TARGETS = ("realised", "expected")
 
 
 def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, rounds: int = 2, epochs: int = 30,
