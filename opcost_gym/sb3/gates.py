@@ -152,7 +152,7 @@ class ExpectedErrorGate:
         if not isinstance(samples, int) or samples < 1:
             raise ValueError(f"samples must be an integer >= 1, actual value: {samples!r}")
         pathways = env.get_wrapper_attr("pathways")
-        if any(p.random_time or p.max_ticks != 1 for p in pathways):
+        if not _one_tick_each(pathways):
             raise ValueError("an expected-error gate needs synchronous pathways of one tick each: its copies observe")
         try:
             copy.deepcopy(env)
@@ -260,7 +260,7 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
     policy: OpCostPolicy = model.policy
     pathways = env.get_wrapper_attr("pathways")
     observe, predict = first_observing(pathways), first_predicting(pathways)
-    if gate.hindsight and any(p.random_time or p.max_ticks != 1 for p in pathways):
+    if gate.hindsight and not _one_tick_each(pathways):
         raise ValueError("a hindsight gate needs synchronous pathways of one tick each: its env observes every step")
     rng = np.random.default_rng(seed)
     results = []
@@ -298,6 +298,11 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
                             "predicted": predicted, "prediction_rate": predicted / steps, "energy": energy,
                             "observed": observed})
     return results
+
+
+def _one_tick_each(pathways) -> bool:
+    """Whether every pathway takes one tick, always: the world is the same whichever one a step takes."""
+    return not any(p.random_time or p.max_ticks != 1 for p in pathways)
 
 
 def _as_predicted(obs: dict[str, th.Tensor], predict: int) -> dict[str, th.Tensor]:
