@@ -798,31 +798,6 @@ def test_a_ramped_budget_raises_its_target_from_zero_and_leaves_lam_to_the_contr
     assert env.env_method("get_wrapper_attr", "lam") == [pytest.approx(0.265)]
 
 
-def test_an_energy_cap_raises_lam_while_episodes_spend_more_and_lowers_it_to_zero_below():
-    env = tick_vec_env(n_envs=1, cost_form="penalty")
-    schedule = constrained(env, max_episode_energy=20.0, lam=0.1, lam_kp=0.0)
-    feed_episodes(schedule, [{"opcost_episode": {"energy": 30.0}}, {"opcost_episode": {"energy": 26.0}}])
-    assert schedule.lam == pytest.approx(0.1 + 0.1 * (28.0 - 20.0) / 20.0)
-    assert env.env_method("get_wrapper_attr", "lam") == [pytest.approx(0.14)]
-    logged = schedule.model.logger.values
-    assert logged["opcost/constraint"] == 28.0 and logged["opcost/constraint_target"] == 20.0
-    feed_episodes(schedule, [{"opcost_episode": {"energy": 10.0}}] * 2)  # under the cap: lam falls
-    assert schedule.lam == pytest.approx(0.14 - 0.1 * 0.5)
-    feed_episodes(schedule, [{"opcost_episode": {"energy": 0.0}}] * 2)
-    assert schedule.lam == 0.0
-
-
-def test_an_energy_cap_measures_what_the_wrapper_reports_an_episode_spent():
-    env = tick_vec_env(n_envs=1, cost_form="penalty")  # observing costs 2, predicting 1; 7 ticks an episode
-    schedule = constrained(env, max_episode_energy=10.0, lam_kp=0.0)
-    env.reset()
-    for tick in range(7):
-        _, _, dones, infos = env.step(np.array([[tick % 2, 0]]))  # observe on even ticks: 4 observed, 3 predicted
-        schedule.locals = {"infos": infos, "dones": dones}
-        schedule._on_step()
-    assert list(schedule.measured) == [4 * 2.0 + 3 * 1.0]
-
-
 def test_constrained_lam_grows_while_the_success_floor_holds_and_never_goes_negative():
     env = charge_vec_env()
     schedule = constrained(env, min_success=0.8, lam_kp=0.0)
@@ -858,15 +833,11 @@ def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({}, r"give exactly one of \('target_prediction', 'max_episode_energy', 'min_success', 'min_return'\), actual: none"),
+        ({}, r"give exactly one of \('target_prediction', 'min_success', 'min_return'\), actual: none"),
         ({"target_prediction": 0.5, "min_success": 0.9}, r"actual: \['min_success', 'target_prediction'\]"),
         ({"target_prediction": 1.0}, r"target_prediction must be a rate in \(0, 1\), actual value: 1.0"),
         ({"min_success": 0.0}, r"min_success must be a rate in \(0, 1\)"),
         ({"min_return": float("nan")}, "min_return must be a finite float, actual value: nan"),
-        ({"max_episode_energy": 0.0}, r"max_episode_energy must be a finite energy > 0, actual value: 0.0"),
-        ({"max_episode_energy": float("inf")}, r"max_episode_energy must be a finite energy > 0, actual value: inf"),
-        ({"max_episode_energy": 20.0, "ramp_steps": 100}, "ramp_steps raises a target_prediction; it does not apply "
-                                                           "to max_episode_energy"),
         ({"target_prediction": 0.5, "lam_lr": 0.0}, "lam_lr must be a finite float > 0"),
         ({"target_prediction": 0.5, "lam_kp": -0.1}, "lam_kp must be a finite float >= 0"),
         ({"min_success": 0.9, "ramp_steps": 100}, "ramp_steps raises a target_prediction; it does not apply to min_success"),

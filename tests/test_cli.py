@@ -707,9 +707,7 @@ def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (("--target-prediction", 0.5, "--min-success", 0.9), "set at most one of ('target_prediction', 'max_episode_energy', 'min_success', 'min_return')"),
-        (("--max-episode-energy", 0), "max_episode_energy must be a finite energy > 0, actual value: 0"),
-        (("--max-episode-energy", 24, "--two-sided"), "two_sided holds a target_prediction from both sides: give --target-prediction"),
+        (("--target-prediction", 0.5, "--min-success", 0.9), "set at most one of ('target_prediction', 'min_success', 'min_return')"),
         (("--target-prediction", 1.5), "target_prediction must be a rate in (0, 1), actual value: 1.5"),
         (("--min-success", 0), "min_success must be a rate in (0, 1), actual value: 0"),
         (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp ramps lam or a target_prediction in; it does not apply to min_success"),
@@ -875,7 +873,7 @@ def test_use_threads_takes_half_the_free_cores_or_the_count_given(monkeypatch):
 # a bad value for every TrainConfig field that has one (booleans and the seed take any value)
 BAD_VALUES = {
     "algo": "ppo", "steps": -5, "n_envs": 0, "lam": "nan", "bonus_after": 1.5, "bonus_metric": "kills",
-    "bonus_window": 0, "bonus_ramp": -1, "target_prediction": 1.0, "max_episode_energy": -1, "min_success": 0.0, "min_return": "inf",
+    "bonus_window": 0, "bonus_ramp": -1, "target_prediction": 1.0, "min_success": 0.0, "min_return": "inf",
     "lam_lr": 0, "lam_kp": -1, "k": 0, "cost_form": "free", "env_kwargs": "[]", "n_steps": 0, "batch_size": 0,
     "n_epochs": 0, "learning_rate": -1, "gamma": 0, "ent_coef": -0.1, "gate_ent_coef": "nan", "prediction_coef": -1,
     "prediction_horizon": 0, "gate_start_observe": 1.0, "hidden_size": 0, "pixel_channels": "[1, 2]",

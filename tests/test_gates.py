@@ -210,13 +210,9 @@ def test_the_multi_step_prediction_loss_rolls_the_predictor_on_its_own_predictio
 def test_the_cost_form_defaults_to_the_charge_under_a_constraint_and_refuses_the_bonus_there():
     assert TrainConfig(ENV).cost_form == "bonus"
     assert TrainConfig(ENV, target_prediction=0.5).cost_form == "charge"
-    assert TrainConfig(ENV, max_episode_energy=24.0).cost_form == "penalty"  # the energy cap's Lagrangian
-    assert TrainConfig(ENV, max_episode_energy=24.0, cost_form="charge").cost_form == "charge"
     assert TrainConfig(ENV, min_success=0.9).lam_kp == 0.5
     with pytest.raises(ValueError, match="^cost_form 'bonus' runs away under a constraint"):
         TrainConfig(ENV, target_prediction=0.5, cost_form="bonus")
-    with pytest.raises(ValueError, match="^cost_form 'bonus' runs away under a constraint"):
-        TrainConfig(ENV, max_episode_energy=24.0, cost_form="bonus")
 
 
 @pytest.mark.parametrize("kwargs, message", [

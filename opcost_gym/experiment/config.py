@@ -74,11 +74,6 @@ class TrainConfig:
     two_sided: bool = False
     """With ``target_prediction``: let ``lam`` fall below 0 (observing then earns ``|lam|``) while the
     agent predicts more than the budget, so an overshooting gate is pulled back to it."""
-    max_episode_energy: float | None = None
-    """Tune ``lam`` by dual ascent, once switched on, until the mean energy an episode spends settles
-    here (an energy cap, in the cheapest pathway's units: always observing Dynamic-Obstacles spends
-    about 33). Unlike ``target_prediction``, longer episodes cannot meet it; by default under the
-    ``penalty`` form, its Lagrangian."""
     min_success: float | None = None
     """Tune ``lam`` by dual ascent to predict as much as a success rate of at least this allows."""
     min_return: float | None = None
@@ -93,10 +88,9 @@ class TrainConfig:
     """Whether observing takes ``k`` env ticks."""
     cost_form: str | None = None
     """``bonus`` (the paper's per-step reward for cheap pathways), ``charge`` (``-lam`` for observing,
-    neutral in episode length) or ``penalty`` (``-lam`` times the step's energy over the dearest
-    pathway's); by default ``charge`` where a constraint tunes ``lam`` (the bonus runs away under
-    one, and is refused there) and ``penalty`` under ``max_episode_energy``, else ``bonus``.
-    ``config.json`` records the form used."""
+    neutral in episode length) or ``penalty`` (``-lam * energy / max_energy``); by default ``charge``
+    where a constraint tunes ``lam`` (the bonus runs away under one, and is refused there), else
+    ``bonus``. ``config.json`` records the form used."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Keywords for the env (``progress_reward``, ``size``, ...)."""
     n_steps: int = 64
@@ -180,7 +174,7 @@ class TrainConfig:
             raise ValueError(f"algo must be one of {ALGOS}, actual value: {self.algo!r}")
         tunes_lam = self.gate == "learned" and any(getattr(self, name) is not None for name in CONSTRAINTS)
         if self.cost_form is None:
-            self.cost_form = ("penalty" if self.max_episode_energy is not None else "charge") if tunes_lam else "bonus"
+            self.cost_form = "charge" if tunes_lam else "bonus"
         if self.cost_form not in COST_FORMS:
             raise ValueError(f"cost_form must be one of {COST_FORMS}, actual value: {self.cost_form!r}")
         if tunes_lam and self.cost_form == "bonus":
@@ -239,9 +233,6 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and 0 < value < 1):
                 raise ValueError(f"{name} must be a rate in (0, 1), actual value: {value!r}")
-        cap = self.max_episode_energy
-        if cap is not None and not (isinstance(cap, (int, float)) and math.isfinite(cap) and cap > 0):
-            raise ValueError(f"max_episode_energy must be a finite energy > 0, actual value: {cap!r}")
         if self.min_return is not None and not (isinstance(self.min_return, (int, float)) and math.isfinite(self.min_return)):
             raise ValueError(f"min_return must be a finite number, actual value: {self.min_return!r}")
         if not isinstance(self.lam_lr, (int, float)) or not math.isfinite(self.lam_lr) or self.lam_lr <= 0:
@@ -253,7 +244,7 @@ class TrainConfig:
         if (self.fork_from is not None and self.lam == 0 and not constraints and self.gate == "learned"
                 and self.random_gate is None and self.random_pathways is None):
             raise ValueError("a fork trades off from its first step: give --lam > 0, a constraint "
-                             "(--target-prediction, --max-episode-energy, --min-success, --min-return), --random-gate or --gate foreseen")
+                             "(--target-prediction, --min-success, --min-return), --random-gate or --gate foreseen")
         if self.two_sided and constraints != ["target_prediction"]:
             raise ValueError("two_sided holds a target_prediction from both sides: give --target-prediction")
         if self.bonus_ramp and constraints and constraints != ["target_prediction"]:

@@ -2,8 +2,8 @@
 
 * ``OpCostMetrics``: logs prediction rate, ``lam``, energy per episode and encoder calls per step.
 * ``BonusSchedule``: keeps ``lam = 0`` until the agent solves the task, then switches it on.
-* ``ConstrainedLam``: the same wait, then ``lam`` tuned by dual ascent to a target prediction rate,
-  a cap on energy per episode, or a floor on success or return.
+* ``ConstrainedLam``: the same wait, then ``lam`` tuned by dual ascent to a target prediction rate
+  or a floor on success or return.
 * ``StopWhenSolved``: ends ``learn()`` once the agent solves the task (a curriculum stage's end).
 """
 
@@ -210,7 +210,7 @@ class BonusSchedule(BaseCallback):
         self.outcomes.extend(state.get("outcomes", []))
 
 
-CONSTRAINTS = ("target_prediction", "max_episode_energy", "min_success", "min_return")
+CONSTRAINTS = ("target_prediction", "min_success", "min_return")
 
 
 class ConstrainedLam(BonusSchedule):
@@ -223,10 +223,6 @@ class ConstrainedLam(BonusSchedule):
       turns into a reward for observing, which would pay for longer episodes), unless
       ``two_sided``: then ``lam`` may fall below 0, so that observing earns ``|lam|`` and a gate that
       overshoots is pulled back to ``p`` (``OpCostPPO``'s actor never sees that reward);
-    * ``max_episode_energy=e`` (a cap on the energy an episode spends): ``lam += lam_lr * (energy -
-      e) / e``, until the mean energy of the last ``window`` episodes settles at ``e``. Unlike a
-      rate, it cannot be met by longer episodes of predicted steps; the ``penalty`` form, which
-      charges every step its energy, is its Lagrangian;
     * ``min_success=s``: ``lam += lam_lr * (success - s)``, so ``lam`` grows while the success rate of
       the last ``window`` episodes holds at ``s`` or above, and shrinks when it falls below;
     * ``min_return=r``, the same on the episode return, scaled by ``max(|r|, 1)``, for envs without
@@ -241,7 +237,7 @@ class ConstrainedLam(BonusSchedule):
     where ``integral`` is the dual ascent above, which damps the overshoot of a gate that responds
     late; by default ``lam_kp = 0.5``. It needs a cost form where a larger ``lam`` makes observing
     dearer (``charge`` or ``penalty``): under the paper's ``bonus``, a living bonus, a gate that predicts
-    pays for longer episodes and the rate runs away, so training refuses it. Logged: ``opcost/constraint`` (the measured rate, energy, success or return) and
+    pays for longer episodes and the rate runs away, so training refuses it. Logged: ``opcost/constraint`` (the measured rate, success or return) and
     ``opcost/constraint_target``.
     """
 
@@ -249,7 +245,6 @@ class ConstrainedLam(BonusSchedule):
         self,
         *,
         target_prediction: float | None = None,
-        max_episode_energy: float | None = None,
         min_success: float | None = None,
         min_return: float | None = None,
         lam_lr: float = 0.05,
@@ -264,16 +259,14 @@ class ConstrainedLam(BonusSchedule):
     ):
         super().__init__(lam, after_success=after_success, window=window, ramp_steps=ramp_steps, metric=metric,
                          verbose=verbose)
-        values = (target_prediction, max_episode_energy, min_success, min_return)
-        given = {name: value for name, value in zip(CONSTRAINTS, values) if value is not None}
+        given = {name: value for name, value in zip(CONSTRAINTS, (target_prediction, min_success, min_return))
+                 if value is not None}
         if len(given) != 1:
             raise ValueError(f"give exactly one of {CONSTRAINTS}, actual: {sorted(given) or 'none'}")
         (self.constraint, self.target), = given.items()
         if self.constraint == "min_return" and not np.isfinite(self.target):
             raise ValueError(f"min_return must be a finite float, actual value: {self.target!r}")
-        if self.constraint == "max_episode_energy" and not (np.isfinite(self.target) and self.target > 0):
-            raise ValueError(f"max_episode_energy must be a finite energy > 0, actual value: {self.target!r}")
-        if self.constraint in ("target_prediction", "min_success") and not 0 < self.target < 1:
+        if self.constraint != "min_return" and not 0 < self.target < 1:
             raise ValueError(f"{self.constraint} must be a rate in (0, 1), actual value: {self.target!r}")
         if self.ramp_steps and self.constraint != "target_prediction":
             raise ValueError(f"ramp_steps raises a target_prediction; it does not apply to {self.constraint}")
@@ -320,8 +313,6 @@ class ConstrainedLam(BonusSchedule):
     def _measure(self, info: dict[str, Any]) -> float:
         if self.constraint == "target_prediction":
             return float(info[EPISODE_KEY]["prediction_rate"])
-        if self.constraint == "max_episode_energy":
-            return float(info[EPISODE_KEY]["energy"])
         if self.constraint == "min_success":
             if "is_success" not in info:
                 raise ValueError("min_success needs an env that reports info['is_success']; give min_return instead")
@@ -336,8 +327,6 @@ class ConstrainedLam(BonusSchedule):
         target = self.current_target()
         if self.constraint == "target_prediction":
             error = target - measured
-        elif self.constraint == "max_episode_energy":
-            error = (measured - target) / target
         else:
             error = (measured - self.target) / max(abs(self.target), 1.0)
         floor = -np.inf if self.two_sided else 0.0
