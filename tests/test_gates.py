@@ -134,9 +134,7 @@ def test_an_expected_error_gate_draws_the_coming_step_from_copies_and_leaves_the
 def test_a_foreseen_error_head_fitted_on_the_expected_error_of_a_deterministic_env_is_the_one_fitted_on_the_realised():
     model = tick_model()
     env = OpCostWrapper(TickEnv(terminate_at=9))
-    th.manual_seed(0)  # the head's first weights
     realised = fit_foreseen_error(model, env, 0.5, episodes=3, rounds=2, epochs=2)
-    th.manual_seed(0)
     expected = fit_foreseen_error(model, env, 0.5, episodes=3, rounds=2, epochs=2, target="expected", samples=1)
     for name, value in realised.state_dict().items():
         th.testing.assert_close(expected.state_dict()[name], value, rtol=0, atol=0)
@@ -155,6 +153,20 @@ def test_an_expected_error_gate_refuses_what_it_cannot_copy_or_sample():
     env.unwrapped.lock = threading.Lock()
     with pytest.raises(ValueError, match="^an expected-error gate needs an env that copy.deepcopy copies: "):
         ExpectedErrorGate(env, 0.5)
+
+
+def test_a_foreseen_error_head_is_fitted_from_its_seed_alone():
+    model = tick_model()
+    env = OpCostWrapper(TickEnv(terminate_at=9))
+    first = fit_foreseen_error(model, env, 0.5, episodes=2, rounds=1, epochs=1, seed=3)
+    th.rand(5)  # the global generator moves on
+    state = th.random.get_rng_state()
+    again = fit_foreseen_error(model, env, 0.5, episodes=2, rounds=1, epochs=1, seed=3)
+    assert th.equal(th.random.get_rng_state(), state)  # and the fit leaves it where it was
+    other = fit_foreseen_error(model, env, 0.5, episodes=2, rounds=1, epochs=1, seed=4)
+    for name, value in first.state_dict().items():
+        assert th.equal(again.state_dict()[name], value)
+    assert not th.equal(other.net[0].weight, first.net[0].weight)
 
 
 def test_a_foreseen_error_head_fits_and_its_gate_survives_a_save(tmp_path):
@@ -235,14 +247,23 @@ def base(tmp_path_factory):
     return run
 
 
-def test_a_foreseen_gate_fork_trains_the_actor_under_the_gate_and_keeps_it(base, tmp_path):
+def test_a_foreseen_gate_fork_trains_the_actor_under_the_gate_and_keeps_it(base, tmp_path, monkeypatch):
+    chosen = []
+    choose_next = ForeseenErrorGate.choose_next
+
+    def recording(self, policy, hidden, action):
+        predicts = choose_next(self, policy, hidden, action)
+        if len(hidden) == TINY["n_envs"]:  # a step of the fork's envs, not of the fits' episodes
+            chosen.extend(predicts.tolist())
+        return predicts
+
+    monkeypatch.setattr(ForeseenErrorGate, "choose_next", recording)
     fork = tmp_path / "fork"
     config = TrainConfig(ENV, steps=64, fork_from=str(base), bonus_after=0.0, gate="foreseen", target_prediction=0.5,
                          **TINY)
     model = train(config, fork, progress_bar=False)
     assert isinstance(model.gate, ForeseenErrorGate) and RunFolder(fork).gate_file.is_file()
-    actions = model.rollout_buffer.actions[..., 0]
-    assert 0 < actions.mean() < 1  # both pathways, chosen by the foreseen gate
+    assert len(chosen) == 64 and 0 < np.mean(chosen) < 1  # every step's pathway, both of them, chosen by the foreseen gate
     loaded = load_model(fork)
     assert isinstance(loaded.gate, ForeseenErrorGate) and loaded.gate.threshold.rate == 0.5
     report = evaluate(fork, episodes=3)

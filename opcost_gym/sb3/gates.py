@@ -333,13 +333,15 @@ def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, ro
     ``"realised"``, its realised error, the env observing every step (a ``HindsightGate``); or
     ``"expected"``, its mean error over ``samples`` draws from copies of ``env`` (an
     ``ExpectedErrorGate``, for envs that ``copy.deepcopy`` copies), a target without the noise of one
-    draw."""
+    draw. The same ``seed`` fits the same head, whatever torch's global generator holds."""
     policy: OpCostPolicy = model.policy
     if policy.continuous:
         raise ValueError("fit_foreseen_error needs discrete env actions (its head reads them one-hot)")
     if target not in FORESEEN_TARGETS:
         raise ValueError(f"target must be one of {FORESEEN_TARGETS}, actual value: {target!r}")
-    head = ForeseenError(policy.hidden_size, list(policy.action_space.nvec[1:]))
+    with th.random.fork_rng(devices=[]):  # the head's first weights from seed, the caller's generator left alone
+        th.manual_seed(seed)
+        head = ForeseenError(policy.hidden_size, list(policy.action_space.nvec[1:]))
     optimizer = th.optim.Adam(head.parameters(), lr=3e-3)
     features, targets = [], []
 
