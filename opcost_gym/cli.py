@@ -264,6 +264,8 @@ def frontier_command(
     episodes: int = typer.Option(100, min=1, help="episodes per gate, rate and run"),
     seed: Optional[int] = typer.Option(None, help="episode i is reset with seed + i (default: as opcost eval)"),
     title: str = typer.Option("", help="the figure's title"),
+    fit_episodes: int = typer.Option(100, min=1, help="episodes of each round that fits a foreseen-error gate's head"),
+    fit_rounds: int = typer.Option(2, min=1, help="rounds that fit a foreseen-error gate's head, each under its own choices"),
     threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)"),
 ):
     """Play the reference gates (coin, periodic, foreseen error, hindsight) at each rate on the runs'
@@ -282,8 +284,8 @@ def frontier_command(
     from opcost_gym.experiment.evaluation import EVAL_SEED
 
     _guard(lambda: gate_frontier(runs, out, rates=rate or DEFAULT_RATES, gates=gate or DEFAULT_GATES, episodes=episodes,
-                                 seed=EVAL_SEED if seed is None else seed, learned=lines,
-                                 title=title), bad_input=(ValueError,))
+                                 seed=EVAL_SEED if seed is None else seed, learned=lines, title=title,
+                                 fit_episodes=fit_episodes, fit_rounds=fit_rounds), bad_input=(ValueError,))
     typer.echo((out / "frontier.md").read_text())
     typer.echo(f"wrote {out / 'frontier.md'}, {out / 'frontier.json'} and {out / 'frontier.png'}")
 

@@ -373,6 +373,8 @@ def test_bad_input_exits_2_with_a_message(args, message):
 @pytest.mark.parametrize("args, message", [
     (["train", ENV, "--steps", "1e4"], "error: Invalid value for '--steps': Input should be a valid integer"),
     (["eval", "run", "--episodes", "0"], "error: Invalid value for '--episodes': Input should be greater than or equal to 1"),
+    (["frontier", "run", "--out", "f", "--fit-rounds", "0"],
+     "error: Invalid value for '--fit-rounds': Input should be greater than or equal to 1"),
     (["train", ENV, "--bogus", "1"], "error: No such option: --bogus"),
 ])
 def test_the_script_gives_usage_errors_in_one_line(args, message):

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from opcost_gym import OpCostWrapper
 from opcost_gym.cli import app
-from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, load_model, read_traces, train
+from opcost_gym.experiment import RunError, RunFolder, TrainConfig, evaluate, load_model, read_traces, train
 from opcost_gym.experiment.config import make_env
 from opcost_gym.experiment.frontier import energy_per_success, gate_frontier
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
@@ -289,6 +289,21 @@ def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it
     mtime = cell.eval_file.stat().st_mtime_ns
     gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl"), episodes=2)
     assert cell.eval_file.stat().st_mtime_ns == mtime
+
+
+def test_the_frontier_records_how_a_foreseen_gate_was_fitted_and_refuses_other_fits_of_its_cells(base, tmp_path):
+    out = tmp_path / "frontier"
+    gate_frontier([base], out, rates=(0.5,), gates=("coin", "foreseen"), episodes=2, fit_episodes=3, fit_rounds=1)
+    cell = RunFolder(out / "foreseen" / "rate0.5" / base.name)
+    assert cell.read_eval()["fit"] == {"episodes": 3, "rounds": 1} and cell.gate_file.is_file()
+    assert "fit" not in RunFolder(out / "coin" / "rate0.5" / base.name).read_eval()
+    gate_frontier([base], out, rates=(0.5,), gates=("coin", "foreseen"), episodes=2, fit_episodes=3, fit_rounds=1)
+    with pytest.raises(RunError, match=r"was fitted with \{'episodes': 3, 'rounds': 1\}, not \{'episodes': 100, "
+                                       r"'rounds': 2\}: give another out folder$"):
+        gate_frontier([base], out, rates=(0.5,), gates=("foreseen",), episodes=2)
+    gate_frontier([base], out, rates=(0.5,), gates=("coin",), episodes=2)  # a coin was fitted with nothing
+    with pytest.raises(ValueError, match=r"^fit_rounds must be an integer >= 1, actual value: 0$"):
+        gate_frontier([base], out, rates=(0.5,), gates=("foreseen",), fit_rounds=0)
 
 
 def test_the_frontier_of_an_env_without_a_success_flag_tabulates_the_return(tmp_path):

@@ -35,6 +35,7 @@ from opcost_gym.sb3.gates import (DEFAULT_GATES, GATE_NAMES, CoinGate, ExpectedE
 __all__ = ["gate_frontier", "energy_per_success", "over_seed_runs", "DEFAULT_RATES"]
 
 DEFAULT_RATES = (0.25, 0.5, 0.75, 0.9)
+DEFAULT_FIT = {"episodes": 100, "rounds": 2}  # of a foreseen-error head: fit_foreseen_error's defaults
 
 
 def energy_per_success(report: dict[str, Any]) -> float | None:
@@ -66,7 +67,24 @@ def _env_of(run: RunFolder) -> gym.Env:
     return make_env(config, random_gate=False, **family_of(config.env_id).trace_kwargs)
 
 
-def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int, played: gym.Env):
+def _fit_of(gate: str, fit: dict[str, int]) -> dict[str, int] | None:
+    """What a cell's gate was fitted with: ``fit`` for a foreseen-error gate, nothing for the others."""
+    return fit if gate.startswith("foreseen") else None
+
+
+def _check_fit(cell: RunFolder, gate: str, fit: dict[str, int]) -> None:
+    """``RunError`` where an evaluated cell's gate was fitted otherwise than ``fit`` asks (a cell of
+    before the fit was recorded took the defaults)."""
+    wanted = _fit_of(gate, fit)
+    if wanted is None:
+        return
+    recorded = cell.read_eval().get("fit", DEFAULT_FIT)
+    if recorded != wanted:
+        raise RunError(f"{cell.path} was fitted with {recorded}, not {wanted}: give another out folder")
+
+
+def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int, played: gym.Env,
+          fit: dict[str, int]):
     if name == "coin":
         return CoinGate(rate)
     if name == "periodic":
@@ -79,7 +97,7 @@ def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: 
         return ForeseenErrorGate.load(cell.gate_file)
     env = _env_of(run)
     target = "expected" if name == "foreseen-expected" else "realised"
-    gate = ForeseenErrorGate(fit_foreseen_error(model, env, rate, seed=seed, target=target), rate)
+    gate = ForeseenErrorGate(fit_foreseen_error(model, env, rate, seed=seed, target=target, **fit), rate)
     env.close()
     cell.path.mkdir(parents=True, exist_ok=True)
     gate.save(cell.gate_file)
@@ -95,12 +113,14 @@ def _report(episodes: list[dict[str, Any]], env_id: str, gate: str, rate: float,
 
 
 def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=DEFAULT_GATES, episodes: int = 100,
-                  seed: int = EVAL_SEED, learned: dict[str, list[Path]] | None = None, title: str = "") -> dict[str, Any]:
+                  seed: int = EVAL_SEED, learned: dict[str, list[Path]] | None = None, title: str = "",
+                  fit_episodes: int = DEFAULT_FIT["episodes"], fit_rounds: int = DEFAULT_FIT["rounds"]) -> dict[str, Any]:
     """Plays each gate of ``gates`` at each of ``rates`` on each run's model (the runs are seeds of one
     setting: bases, or forks), ``episodes`` episodes reset with ``seed + i``, and writes ``out/frontier.md``,
-    ``frontier.json`` and ``frontier.png``. ``learned`` maps a name to the seed runs of each of its
-    settings' folders (each a folder of evaluated seed runs, e.g. a budget's forks), drawn and
-    tabulated from their ``eval.json``. Returns the table's rows."""
+    ``frontier.json`` and ``frontier.png``. A foreseen-error gate's head is fitted over ``fit_rounds``
+    rounds of ``fit_episodes`` episodes (``fit_foreseen_error``), recorded in its cells. ``learned``
+    maps a name to the seed runs of each of its settings' folders (each a folder of evaluated seed
+    runs, e.g. a budget's forks), drawn and tabulated from their ``eval.json``. Returns the table's rows."""
     if not runs:
         raise ValueError("runs must name at least one evaluated run folder")
     unknown = [name for name in gates if name not in GATE_NAMES]
@@ -108,8 +128,10 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=DEFAUL
         raise ValueError(f"gates must be among {GATE_NAMES}, actual value: {unknown}")
     if not rates or any(not 0 < rate < 1 for rate in rates):
         raise ValueError(f"rates must be prediction rates in (0, 1), actual value: {list(rates)}")
-    if episodes < 1:
-        raise ValueError(f"episodes must be an integer >= 1, actual value: {episodes!r}")
+    for name, value in (("episodes", episodes), ("fit_episodes", fit_episodes), ("fit_rounds", fit_rounds)):
+        if not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, actual value: {value!r}")
+    fit = {"episodes": fit_episodes, "rounds": fit_rounds}
     folders = [RunFolder(run) for run in runs]
     for folder in folders:
         folder.read_eval()  # the run's own point; RunError if it was never evaluated
@@ -119,17 +141,21 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=DEFAUL
     for gate, rate, folder in tqdm(cells, desc="frontier", unit="cell"):
         cell = RunFolder(out / gate / f"rate{rate:g}" / folder.path.name)
         if cell.eval_file.is_file():
+            _check_fit(cell, gate, fit)
             continue
         model = models.setdefault(folder.path, load_model(folder))
         config = folder.read_config()
         env = _StepFacts(_env_of(folder))
-        played = play(model, env, _gate(gate, rate, model, folder, cell, config.seed, env.env), episodes, seed=seed)
+        played = play(model, env, _gate(gate, rate, model, folder, cell, config.seed, env.env, fit), episodes, seed=seed)
         env.close()
         cell.path.mkdir(parents=True, exist_ok=True)
         steps = [{"episode": i, "step": t, "observed": observed}
                  for i, episode in enumerate(played) for t, observed in enumerate(episode["observed"])]
         write_traces(cell.traces_file, [{**step, **facts} for step, facts in zip(steps, env.rows, strict=True)])
-        cell.write_eval(_report(played, config.env_id, gate, rate, seed))
+        report = _report(played, config.env_id, gate, rate, seed)
+        if _fit_of(gate, fit) is not None:
+            report["fit"] = fit
+        cell.write_eval(report)
 
     methods = {"as trained": [[folder.path for folder in folders]]}  # a held base: always observe
     methods.update({gate: [[out / gate / f"rate{rate:g}" / f.path.name for f in folders] for rate in rates]
