@@ -266,6 +266,8 @@ def frontier_command(
     title: str = typer.Option("", help="the figure's title"),
     fit_episodes: int = typer.Option(100, min=1, help="episodes of each round that fits a foreseen-error gate's head"),
     fit_rounds: int = typer.Option(2, min=1, help="rounds that fit a foreseen-error gate's head, each under its own choices"),
+    own_rate: bool = typer.Option(False, "--own-rate", help="play each gate at each run's own prediction rate too "
+                                  "(over all steps of its eval.json), the fair rate for a fork; alone, at that rate only"),
     threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)"),
 ):
     """Play the reference gates (coin, periodic, foreseen error, hindsight) at each rate on the runs'
@@ -283,9 +285,11 @@ def frontier_command(
         lines[name] = [Path(folder) for folder in folders.split(",")]
     from opcost_gym.experiment.evaluation import EVAL_SEED
 
-    _guard(lambda: gate_frontier(runs, out, rates=rate or DEFAULT_RATES, gates=gate or DEFAULT_GATES, episodes=episodes,
+    rates = rate or (() if own_rate else DEFAULT_RATES)
+    _guard(lambda: gate_frontier(runs, out, rates=rates, gates=gate or DEFAULT_GATES, episodes=episodes,
                                  seed=EVAL_SEED if seed is None else seed, learned=lines, title=title,
-                                 fit_episodes=fit_episodes, fit_rounds=fit_rounds), bad_input=(ValueError,))
+                                 fit_episodes=fit_episodes, fit_rounds=fit_rounds, at_own_rate=own_rate),
+           bad_input=(ValueError,))
     typer.echo((out / "frontier.md").read_text())
     typer.echo(f"wrote {out / 'frontier.md'}, {out / 'frontier.json'} and {out / 'frontier.png'}")
 

@@ -13,7 +13,7 @@ from opcost_gym import OpCostWrapper
 from opcost_gym.cli import app
 from opcost_gym.experiment import RunError, RunFolder, TrainConfig, evaluate, load_model, read_traces, train
 from opcost_gym.experiment.config import make_env
-from opcost_gym.experiment.frontier import energy_per_success, gate_frontier
+from opcost_gym.experiment.frontier import energy_per_success, gate_frontier, own_rate
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
 from opcost_gym.sb3.gates import (CoinGate, ExpectedErrorGate, ForeseenError, ForeseenErrorGate, HindsightGate,
                                   PeriodicGate, RunningThreshold, fit_foreseen_error, play, realised_error)
@@ -332,6 +332,20 @@ def test_the_frontier_of_a_coin_trained_run_plays_its_own_gate_not_the_coin(tmp_
     assert 0.3 < played["prediction_rate_by_steps"] < 0.6
 
 
+def test_the_frontier_plays_each_gate_at_each_runs_own_rate_and_refuses_a_run_that_never_predicted(base, tmp_path):
+    run = tmp_path / "coin_half"
+    train(TrainConfig(ENV, steps=64, random_gate=0.5, fork_from=str(base), bonus_after=0.0, **TINY), run, progress_bar=False)
+    report = evaluate(run, episodes=4)
+    assert own_rate(RunFolder(run)) == report["prediction_rate_by_steps"] and 0 < own_rate(RunFolder(run)) < 1
+    result = gate_frontier([run], tmp_path / "frontier", rates=(0.25,), gates=("coin",), episodes=2, at_own_rate=True)
+    assert [row["setting"] for row in result["rows"]] == [tmp_path.name, "rate0.25", "own-rate"]
+    assert RunFolder(tmp_path / "frontier" / "coin" / "own-rate" / run.name).read_eval()["rate"] == own_rate(RunFolder(run))
+    with pytest.raises(ValueError, match=r"lam0_seed0 predicted on 0 of its steps: its own rate must be in \(0, 1\)"):
+        gate_frontier([base], tmp_path / "held", rates=(), at_own_rate=True)
+    with pytest.raises(ValueError, match=r"^rates must be prediction rates in \(0, 1\), actual value: \[\]$"):
+        gate_frontier([run], tmp_path / "none", rates=())
+
+
 def test_energy_per_success_is_none_without_a_success():
     assert energy_per_success({"per_episode": [{"success": 0.0, "energy": 5.0}]}) is None
     assert energy_per_success({"per_episode": [{"success": 1.0, "energy": 5.0}, {"success": 0.0, "energy": 7.0}]}) == 12.0
@@ -341,10 +355,11 @@ def test_energy_per_success_is_none_without_a_success():
     (["--rate", "1.5"], "rates must be prediction rates in (0, 1)"),
     (["--gate", "oracle"], "gates must be among"),
     (["--learned", "nameonly"], "--learned must be NAME=DIR[,DIR...]"),
+    (["--own-rate"], "predicted on 0 of its steps: its own rate must be in (0, 1), give rates"),
 ])
 def test_frontier_bad_input_exits_2_with_a_message(args, message, base, tmp_path):
     result = CliRunner().invoke(app, ["frontier", str(base), "--out", str(tmp_path / "f"), *args])
-    assert result.exit_code == 2 and f"error: {message}" in result.output
+    assert result.exit_code == 2 and result.output.startswith("error: ") and message in result.output
 
 
 def test_frontier_of_an_unevaluated_run_exits_2(tmp_path):

@@ -6,10 +6,11 @@
   the runs (``frontier.md``, ``frontier.json``) and draws success against prediction rate
   (``frontier.png``), with the runs' own evaluations and any learned-gate forks beside them.
 * ``energy_per_success``: an evaluation's energy per successful episode.
+* ``own_rate``: the rate a run's evaluation predicted at, the fair rate for the gates played on it.
 * ``over_seed_runs``: a setting's evaluations summarised over its seed runs, as a frontier row holds them.
 
-Cells are laid out as ``OUT/<gate>/rate<r>/<run name>/eval.json``; a cell already evaluated is not
-played again, so a stopped frontier picks up where it was.
+Cells are laid out as ``OUT/<gate>/rate<r>/<run name>/eval.json`` (``OUT/<gate>/own-rate/...`` at each
+run's own rate); a cell already evaluated is not played again, so a stopped frontier picks up where it was.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from opcost_gym.experiment.training import load_model
 from opcost_gym.sb3.gates import (DEFAULT_GATES, GATE_NAMES, CoinGate, ExpectedErrorGate, ForeseenErrorGate,
                                   HindsightGate, PeriodicGate, fit_foreseen_error, play)
 
-__all__ = ["gate_frontier", "energy_per_success", "over_seed_runs", "DEFAULT_RATES"]
+__all__ = ["gate_frontier", "energy_per_success", "own_rate", "over_seed_runs", "DEFAULT_RATES"]
 
 DEFAULT_RATES = (0.25, 0.5, 0.75, 0.9)
 DEFAULT_FIT = {"episodes": 100, "rounds": 2}  # of a foreseen-error head: fit_foreseen_error's defaults
@@ -83,6 +84,15 @@ def _check_fit(cell: RunFolder, gate: str, fit: dict[str, int]) -> None:
         raise RunError(f"{cell.path} was fitted with {recorded}, not {wanted}: give another out folder")
 
 
+def own_rate(run: RunFolder) -> float:
+    """The rate a run's evaluation predicted at, over all its steps: the rate to play the reference
+    gates at on that run's model, for the fair comparison."""
+    rate = summarize(run.read_eval()["per_episode"])["prediction_rate_by_steps"]
+    if not 0 < rate < 1:
+        raise ValueError(f"{run.path} predicted on {rate:g} of its steps: its own rate must be in (0, 1), give rates")
+    return rate
+
+
 def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: int, played: gym.Env,
           fit: dict[str, int]):
     if name == "coin":
@@ -114,9 +124,11 @@ def _report(episodes: list[dict[str, Any]], env_id: str, gate: str, rate: float,
 
 def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=DEFAULT_GATES, episodes: int = 100,
                   seed: int = EVAL_SEED, learned: dict[str, list[Path]] | None = None, title: str = "",
-                  fit_episodes: int = DEFAULT_FIT["episodes"], fit_rounds: int = DEFAULT_FIT["rounds"]) -> dict[str, Any]:
+                  fit_episodes: int = DEFAULT_FIT["episodes"], fit_rounds: int = DEFAULT_FIT["rounds"],
+                  at_own_rate: bool = False) -> dict[str, Any]:
     """Plays each gate of ``gates`` at each of ``rates`` on each run's model (the runs are seeds of one
-    setting: bases, or forks), ``episodes`` episodes reset with ``seed + i``, and writes ``out/frontier.md``,
+    setting: bases, or forks), and with ``at_own_rate`` at each run's ``own_rate`` too, ``episodes``
+    episodes reset with ``seed + i``, and writes ``out/frontier.md``,
     ``frontier.json`` and ``frontier.png``. A foreseen-error gate's head is fitted over ``fit_rounds``
     rounds of ``fit_episodes`` episodes (``fit_foreseen_error``), recorded in its cells. ``learned``
     maps a name to the seed runs of each of its settings' folders (each a folder of evaluated seed
@@ -126,7 +138,7 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=DEFAUL
     unknown = [name for name in gates if name not in GATE_NAMES]
     if unknown:
         raise ValueError(f"gates must be among {GATE_NAMES}, actual value: {unknown}")
-    if not rates or any(not 0 < rate < 1 for rate in rates):
+    if (not rates and not at_own_rate) or any(not 0 < rate < 1 for rate in rates):
         raise ValueError(f"rates must be prediction rates in (0, 1), actual value: {list(rates)}")
     for name, value in (("episodes", episodes), ("fit_episodes", fit_episodes), ("fit_rounds", fit_rounds)):
         if not isinstance(value, int) or value < 1:
@@ -136,10 +148,13 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=DEFAUL
     for folder in folders:
         folder.read_eval()  # the run's own point; RunError if it was never evaluated
     out = Path(out)
-    cells = [(gate, rate, folder) for gate in gates for rate in rates for folder in folders]
+    owns = {folder.path: own_rate(folder) for folder in folders} if at_own_rate else {}
+    places = {f"rate{rate:g}": rate for rate in rates} | ({"own-rate": None} if at_own_rate else {})
+    cells = [(gate, place, folder) for gate in gates for place in places for folder in folders]
     models: dict[Path, Any] = {}
-    for gate, rate, folder in tqdm(cells, desc="frontier", unit="cell"):
-        cell = RunFolder(out / gate / f"rate{rate:g}" / folder.path.name)
+    for gate, place, folder in tqdm(cells, desc="frontier", unit="cell"):
+        rate = owns[folder.path] if places[place] is None else places[place]
+        cell = RunFolder(out / gate / place / folder.path.name)
         if cell.eval_file.is_file():
             _check_fit(cell, gate, fit)
             continue
@@ -158,8 +173,7 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=DEFAUL
         cell.write_eval(report)
 
     methods = {"as trained": [[folder.path for folder in folders]]}  # a held base: always observe
-    methods.update({gate: [[out / gate / f"rate{rate:g}" / f.path.name for f in folders] for rate in rates]
-                    for gate in gates})
+    methods.update({gate: [[out / gate / place / f.path.name for f in folders] for place in places] for gate in gates})
     for name, settings in (learned or {}).items():
         methods[name] = [sorted(p for p in Path(setting).iterdir() if RunFolder(p).eval_file.is_file())
                          for setting in settings]
