@@ -4,8 +4,10 @@ per success`` (the return where the env has no success flag), and what the hinds
 runs' own gate add over a coin on the same actors.
 
     python benchmarks/reproduce/oracle_table.py benchmarks/results/dynamic_obstacles_seeds/frontier_forks/*/
+    python benchmarks/reproduce/oracle_table.py F_50k F_150k F_300k --plot by_length.png --labels 50k 150k 300k
 
-A folder without a ``frontier.json`` (a frontier still running) is left out and named on stderr.
+``--plot`` draws each gate's mean over seeds (95% interval) across the frontiers in the order given,
+for instance a setting's forks of growing length. A folder without a ``frontier.json`` (a frontier still running) is left out and named on stderr.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from opcost_gym.experiment.plots import plt, save_figure
 
 GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent", "expected-kl", "foreseen-expected")
 
@@ -47,10 +51,38 @@ def rows_of(folder: Path, gates: list[str]) -> list[str]:
     return lines
 
 
+def plot(folders: list[Path], labels: list[str], gates: list[str], path: Path, title: str) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    metric = "success"
+    x = list(range(len(folders)))
+    for name in ("as trained", *gates):
+        points = []
+        for folder in folders:
+            rows = json.loads((folder / "frontier.json").read_text())["rows"]
+            row = rows[0] if name == "as trained" else next((r for r in rows if r["gate"] == name), None)
+            metric = "success" if row is None else row.get("metric", "success")
+            points.append(None if row is None else row[metric])
+        shown = [(i, p) for i, p in zip(x, points) if p is not None]
+        means = [p["mean"] for _, p in shown]
+        errors = [[m - p["low"] for m, (_, p) in zip(means, shown)], [p["high"] - m for m, (_, p) in zip(means, shown)]]
+        ax.errorbar([i for i, _ in shown], means, yerr=errors, marker="o", capsize=3, label=name)
+    ax.set_xticks(x, labels)
+    ax.set_ylabel(f"{metric.replace('_ext', '')}, mean over seeds (95% interval)")
+    ax.set_title(title, fontsize=10)
+    ax.legend()
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("frontiers", nargs="+", type=Path, help="frontier folders (opcost frontier --out)")
+    parser.add_argument("--plot", type=Path, help="also draw the gates across the frontiers, in the order given")
+    parser.add_argument("--labels", nargs="+", help="the frontiers' labels on the figure (default: their names)")
+    parser.add_argument("--title", default="", help="the figure's title")
     args = parser.parse_args()
+    if args.labels and len(args.labels) != len(args.frontiers):
+        sys.exit(f"--labels needs one label per frontier: {len(args.frontiers)}, actual value: {len(args.labels)}")
     done = [folder for folder in args.frontiers if (folder / "frontier.json").is_file()]
     for folder in sorted(set(args.frontiers) - set(done)):
         print(f"left out (no frontier.json): {folder}", file=sys.stderr)
@@ -64,6 +96,10 @@ def main() -> None:
     print("|---" * (len(gates) + 5) + "|")
     for folder in done:
         print("\n".join(rows_of(folder, gates)))
+    if args.plot:
+        if len(done) < len(args.frontiers):
+            sys.exit("--plot needs every frontier finished")
+        print(f"wrote {plot(done, args.labels or [f.name for f in done], gates, args.plot, args.title)}")
 
 
 if __name__ == "__main__":
