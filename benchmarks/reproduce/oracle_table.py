@@ -1,7 +1,7 @@
 """What each reference gate keeps of the actors it was played on, one row per frontier folder and rate:
 the runs as trained, then each gate played (``opcost frontier``), as ``success (worst seed) · energy
 per success`` (the return where the env has no success flag), and what the hindsight gate and the
-runs' own gate add over a coin on the same actors.
+runs' own gate add over a coin on the same actors (blank for a held base, which always observes).
 
     python benchmarks/reproduce/oracle_table.py benchmarks/results/dynamic_obstacles_seeds/frontier_forks/*/
     python benchmarks/reproduce/oracle_table.py F_50k F_150k F_300k --plot by_length.png --labels 50k 150k 300k
@@ -40,6 +40,7 @@ def gain(row: dict | None, coin: dict | None) -> str:
 def rows_of(folder: Path, gates: list[str]) -> list[str]:
     rows = json.loads((folder / "frontier.json").read_text())["rows"]
     trained = rows[0]  # the runs' own evaluations ("always observe" in frontiers of before the learned gates)
+    predicted = trained["prediction_rate"]["mean"] > 0  # a held base observes always: no gate of its own to judge
     lines = []
     for place in dict.fromkeys(row["setting"] for row in rows if row["gate"] in GATES):
         played = {row["gate"]: row for row in rows if row["setting"] == place and row["gate"] in GATES}
@@ -47,7 +48,7 @@ def rows_of(folder: Path, gates: list[str]) -> list[str]:
         coin, oracle = played.get("coin"), played.get("hindsight-kl")
         lines.append(f"| {folder.name} | {place} ({'n/a' if rate is None else f'{rate:.2f}'}) | {cell(trained)} | "
                      + " | ".join(cell(played.get(gate)) for gate in gates)
-                     + f" | {gain(trained, coin)} | {gain(oracle, coin)} |")
+                     + f" | {gain(trained, coin) if predicted else ''} | {gain(oracle, coin)} |")
     return lines
 
 
