@@ -1,7 +1,8 @@
 """What each reference gate keeps of the actors it was played on, one row per frontier folder and rate:
 the runs as trained, then each gate played (``opcost frontier``), as ``success (worst seed) · energy
 per success`` (the return where the env has no success flag), and what the hindsight gate and the
-runs' own gate add over a coin on the same actors (blank for a held base, which always observes).
+runs' own gate add over a coin on the same actors (the latter only where the coin ran within 0.05 of
+the runs' own rate: blank for a held base, which always observes).
 
     python benchmarks/reproduce/oracle_table.py benchmarks/results/dynamic_obstacles_seeds/frontier_forks/*/
     python benchmarks/reproduce/oracle_table.py F_50k F_150k F_300k --plot by_length.png --labels 50k 150k 300k
@@ -19,6 +20,7 @@ from pathlib import Path
 
 from opcost_gym.experiment.plots import plt, save_figure
 
+RATE_MATCH = 0.05  # the runs' own gate is judged against the coin only at about the rate it ran at
 GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent", "expected-kl", "foreseen-expected")
 
 
@@ -40,15 +42,17 @@ def gain(row: dict | None, coin: dict | None) -> str:
 def rows_of(folder: Path, gates: list[str]) -> list[str]:
     rows = json.loads((folder / "frontier.json").read_text())["rows"]
     trained = rows[0]  # the runs' own evaluations ("always observe" in frontiers of before the learned gates)
-    predicted = trained["prediction_rate"]["mean"] > 0  # a held base observes always: no gate of its own to judge
+    own = trained.get("prediction_rate_by_steps") or trained["prediction_rate"]["mean"]
     lines = []
     for place in dict.fromkeys(row["setting"] for row in rows if row["gate"] in GATES):
         played = {row["gate"]: row for row in rows if row["setting"] == place and row["gate"] in GATES}
-        rate = next(iter(played.values())).get("prediction_rate_by_steps")
+        first = next(iter(played.values()))
+        rate = first.get("prediction_rate_by_steps")
+        comparable = abs((rate or first["prediction_rate"]["mean"]) - own) <= RATE_MATCH
         coin, oracle = played.get("coin"), played.get("hindsight-kl")
         lines.append(f"| {folder.name} | {place} ({'n/a' if rate is None else f'{rate:.2f}'}) | {cell(trained)} | "
                      + " | ".join(cell(played.get(gate)) for gate in gates)
-                     + f" | {gain(trained, coin) if predicted else ''} | {gain(oracle, coin)} |")
+                     + f" | {gain(trained, coin) if comparable else ''} | {gain(oracle, coin)} |")
     return lines
 
 
