@@ -302,6 +302,10 @@ def test_the_frontier_records_how_a_foreseen_gate_was_fitted_and_refuses_other_f
                                        r"'rounds': 2\}: give another out folder$"):
         gate_frontier([base], out, rates=(0.5,), gates=("foreseen",), episodes=2)
     gate_frontier([base], out, rates=(0.5,), gates=("coin",), episodes=2)  # a coin was fitted with nothing
+    cell.eval_file.unlink()  # a cell stopped after its head was saved: refitted as asked, not reused
+    fitted_before = cell.gate_file.read_bytes()
+    gate_frontier([base], out, rates=(0.5,), gates=("foreseen",), episodes=2, fit_episodes=4, fit_rounds=1)
+    assert cell.read_eval()["fit"] == {"episodes": 4, "rounds": 1} and cell.gate_file.read_bytes() != fitted_before
     with pytest.raises(ValueError, match=r"^fit_rounds must be an integer >= 1, actual value: 0$"):
         gate_frontier([base], out, rates=(0.5,), gates=("foreseen",), fit_rounds=0)
 
