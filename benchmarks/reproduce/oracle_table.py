@@ -24,10 +24,14 @@ RATE_MATCH = 0.05  # the runs' own gate is judged against the coin only at about
 GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent", "expected-kl", "foreseen-expected")
 
 
+def metric_of(row: dict) -> str:
+    return row.get("metric", "success")  # frontiers of before the return-only envs have success alone
+
+
 def cell(row: dict | None) -> str:
     if row is None:
         return ""
-    value = row[row.get("metric", "success")]
+    value = row[metric_of(row)]
     energy = "" if row["energy_per_success"] is None else f" · {row['energy_per_success']:.0f}"
     return f"{value['mean']:.2f} ({value['min']:.2f}){energy}"
 
@@ -35,12 +39,11 @@ def cell(row: dict | None) -> str:
 def gain(row: dict | None, coin: dict | None) -> str:
     if row is None or coin is None:
         return ""
-    metric = row.get("metric", "success")
+    metric = metric_of(row)
     return f"{row[metric]['mean'] - coin[metric]['mean']:+.2f}"
 
 
-def rows_of(folder: Path, gates: list[str]) -> list[str]:
-    rows = json.loads((folder / "frontier.json").read_text())["rows"]
+def rows_of(folder: Path, rows: list[dict], gates: list[str]) -> list[str]:
     trained = rows[0]  # the runs' own evaluations ("always observe" in frontiers of before the learned gates)
     own = trained.get("prediction_rate_by_steps") or trained["prediction_rate"]["mean"]
     lines = []
@@ -56,16 +59,15 @@ def rows_of(folder: Path, gates: list[str]) -> list[str]:
     return lines
 
 
-def plot(folders: list[Path], labels: list[str], gates: list[str], path: Path, title: str) -> Path:
+def plot(frontiers: dict[Path, list[dict]], labels: list[str], gates: list[str], path: Path, title: str) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     metric = "success"
-    x = list(range(len(folders)))
+    x = list(range(len(frontiers)))
     for name in ("as trained", *gates):
         points = []
-        for folder in folders:
-            rows = json.loads((folder / "frontier.json").read_text())["rows"]
+        for rows in frontiers.values():
             row = rows[0] if name == "as trained" else next((r for r in rows if r["gate"] == name), None)
-            metric = "success" if row is None else row.get("metric", "success")
+            metric = "success" if row is None else metric_of(row)
             points.append(None if row is None else row[metric])
         shown = [(i, p) for i, p in zip(x, points) if p is not None]
         means = [p["mean"] for _, p in shown]
@@ -93,18 +95,17 @@ def main() -> None:
         print(f"left out (no frontier.json): {folder}", file=sys.stderr)
     if not done:
         sys.exit("no frontier folder with a frontier.json")
-    gates = [gate for gate in GATES
-             if any(row["gate"] == gate for folder in done
-                    for row in json.loads((folder / "frontier.json").read_text())["rows"])]
+    frontiers = {folder: json.loads((folder / "frontier.json").read_text())["rows"] for folder in done}
+    gates = [gate for gate in GATES if any(row["gate"] == gate for rows in frontiers.values() for row in rows)]
     print("| frontier | rate played (by steps) | as trained | " + " | ".join(gates)
           + " | as trained over the coin | hindsight-kl over the coin |")
     print("|---" * (len(gates) + 5) + "|")
-    for folder in done:
-        print("\n".join(rows_of(folder, gates)))
+    for folder, rows in frontiers.items():
+        print("\n".join(rows_of(folder, rows, gates)))
     if args.plot:
         if len(done) < len(args.frontiers):
             sys.exit("--plot needs every frontier finished")
-        print(f"wrote {plot(done, args.labels or [f.name for f in done], gates, args.plot, args.title)}")
+        print(f"wrote {plot(frontiers, args.labels or [f.name for f in done], gates, args.plot, args.title)}")
 
 
 if __name__ == "__main__":
