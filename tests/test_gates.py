@@ -169,6 +169,14 @@ def test_a_foreseen_error_head_is_fitted_from_its_seed_alone():
     assert not th.equal(other.net[0].weight, first.net[0].weight)
 
 
+def test_a_continuous_foreseen_error_head_reads_the_action_vector():
+    head = ForeseenError(3, [2], continuous=True)
+    hidden, action = th.zeros(1, 3), th.tensor([[0.5, -2.0]])
+    assert head.features(hidden, action).tolist() == [[0.0, 0.0, 0.0, 0.5, -2.0]]
+    with pytest.raises(ValueError, match=r"^a continuous action's action_dims must be \[its length\], actual value: \[2, 2\]$"):
+        ForeseenError(3, [2, 2], continuous=True)
+
+
 def test_a_foreseen_error_head_fits_and_its_gate_survives_a_save(tmp_path):
     model = tick_model()
     env = OpCostWrapper(TickEnv(terminate_at=9))
@@ -316,11 +324,15 @@ def test_the_frontier_of_an_env_without_a_success_flag_tabulates_the_return(tmp_
                          env_kwargs={"action_layout": "box"})
     train(config, run)
     evaluate(run, episodes=1)
-    result = gate_frontier([run], tmp_path / "frontier", rates=(0.5,), gates=("coin",), episodes=1)
+    result = gate_frontier([run], tmp_path / "frontier", rates=(0.5,), gates=("coin", "foreseen"), episodes=1,
+                           fit_episodes=1, fit_rounds=2)
     played = RunFolder(tmp_path / "frontier" / "coin" / "rate0.5" / run.name).read_eval()
     assert "success" not in played and played["energy_per_success"] is None
-    assert [row["metric"] for row in result["rows"]] == ["return_ext", "return_ext"]
+    assert [row["metric"] for row in result["rows"]] == ["return_ext"] * 3
     assert result["rows"][1]["per_seed"] == [played["return_ext"]["mean"]]
+    foreseen = RunFolder(tmp_path / "frontier" / "foreseen" / "rate0.5" / run.name)  # its head reads the action vector
+    assert ForeseenErrorGate.load(foreseen.gate_file).head.continuous
+    assert 0.3 < foreseen.read_eval()["prediction_rate_by_steps"] < 0.7
     assert "| return | energy per success | return per seed |" in (tmp_path / "frontier" / "frontier.md").read_text()
 
 

@@ -194,15 +194,21 @@ def realised_error(policy: OpCostPolicy, encoded: th.Tensor, predicted: th.Tenso
 
 class ForeseenError(nn.Module):
     """Regresses the error of the coming step, as ``realised_error`` measures it, from the hidden state
-    ``h_t`` and the one-hot env action ``a_t``. Fitted by squared error, it estimates the expected
-    error, so the steps it picks to predict are those of least expected harm."""
+    ``h_t`` and the env action ``a_t``: one-hot for each of ``action_dims``' categories, or with
+    ``continuous`` the action vector itself (``action_dims`` its length). Fitted by squared error, it
+    estimates the expected error, so the steps it picks to predict are those of least expected harm."""
 
-    def __init__(self, hidden_size: int, action_dims: list[int], width: int = 64):
+    def __init__(self, hidden_size: int, action_dims: list[int], width: int = 64, continuous: bool = False):
         super().__init__()
         self.action_dims = [int(n) for n in action_dims]
+        self.continuous = continuous
+        if continuous and len(self.action_dims) != 1:
+            raise ValueError(f"a continuous action's action_dims must be [its length], actual value: {action_dims}")
         self.net = nn.Sequential(nn.Linear(hidden_size + sum(self.action_dims), width), nn.Tanh(), nn.Linear(width, 1))
 
     def features(self, hidden: th.Tensor, action: th.Tensor) -> th.Tensor:
+        if self.continuous:
+            return th.cat([hidden, action.float()], dim=1)
         one_hot = [nn.functional.one_hot(action[:, i].long(), n).float() for i, n in enumerate(self.action_dims)]
         return th.cat([hidden, *one_hot], dim=1)
 
@@ -233,12 +239,13 @@ class ForeseenErrorGate:
         """The head, the rate and the threshold's recent foresights, for ``load``."""
         th.save({"state_dict": self.head.state_dict(), "hidden_size": self.head.net[0].in_features
                  - sum(self.head.action_dims), "action_dims": self.head.action_dims, "width": self.head.net[0].out_features,
+                 "continuous": self.head.continuous,
                  "rate": self.threshold.rate, "scores": list(self.threshold.scores)}, path)
 
     @classmethod
     def load(cls, path) -> "ForeseenErrorGate":
         saved = th.load(path, weights_only=True)
-        head = ForeseenError(saved["hidden_size"], saved["action_dims"], saved["width"])
+        head = ForeseenError(saved["hidden_size"], saved["action_dims"], saved["width"], saved.get("continuous", False))
         head.load_state_dict(saved["state_dict"])
         gate = cls(head.eval(), saved["rate"])
         gate.threshold.scores.extend(saved["scores"])
@@ -335,13 +342,12 @@ def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, ro
     ``ExpectedErrorGate``, for envs that ``copy.deepcopy`` copies), a target without the noise of one
     draw. The same ``seed`` fits the same head, whatever torch's global generator holds."""
     policy: OpCostPolicy = model.policy
-    if policy.continuous:
-        raise ValueError("fit_foreseen_error needs discrete env actions (its head reads them one-hot)")
     if target not in FORESEEN_TARGETS:
         raise ValueError(f"target must be one of {FORESEEN_TARGETS}, actual value: {target!r}")
     with th.random.fork_rng(devices=[]):  # the head's first weights from seed, the caller's generator left alone
         th.manual_seed(seed)
-        head = ForeseenError(policy.hidden_size, list(policy.action_space.nvec[1:]))
+        head = (ForeseenError(policy.hidden_size, [policy.action_space.shape[0] - 1], continuous=True)
+                if policy.continuous else ForeseenError(policy.hidden_size, list(policy.action_space.nvec[1:])))
     optimizer = th.optim.Adam(head.parameters(), lr=3e-3)
     features, targets = [], []
 
