@@ -850,11 +850,19 @@ def test_constrained_lam_bad_input(kwargs, message):
         ConstrainedLam(**kwargs)
 
 
-def test_constrained_lam_refuses_the_paper_bonus():
-    schedule = ConstrainedLam(target_prediction=0.5, after_success=None)
-    schedule.model = SimpleNamespace(get_env=lambda: tick_vec_env(n_envs=1), logger=RecordingLogger())
-    with pytest.raises(ValueError, match=r"^ConstrainedLam needs cost_form 'charge' or 'penalty': under the paper's 'bonus'"):
+def test_constrained_lam_refuses_the_paper_bonus_and_a_budget_under_the_penalty():
+    def started(cost_form, **constraint):
+        schedule = ConstrainedLam(after_success=None, **constraint)
+        schedule.model = SimpleNamespace(get_env=lambda: tick_vec_env(n_envs=1, cost_form=cost_form),
+                                         logger=RecordingLogger())
         schedule._on_training_start()
+        return schedule
+
+    with pytest.raises(ValueError, match=r"^ConstrainedLam needs cost_form 'charge' or 'penalty': under the paper's 'bonus'"):
+        started("bonus", target_prediction=0.5)
+    with pytest.raises(ValueError, match=r"^cost_form 'penalty' runs away under target_prediction \(every step pays"):
+        started("penalty", target_prediction=0.5)
+    assert started("penalty", min_success=0.9).constraint == "min_success"  # a floor may take the penalty
 
 
 def test_constrained_lam_defaults_and_what_it_passes_on(capsys):

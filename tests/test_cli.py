@@ -357,6 +357,8 @@ def test_curriculum_stages_override_the_env_kwargs():
         (("train", ENV, "--gamma", 1.5, "--out", "no/run"), "gamma must be a discount in (0, 1], actual value: 1.5"),
         (("train", ENV, "--target-prediction", 0.5, "--cost-form", "bonus", "--out", "no/run"),
          "cost_form 'bonus' runs away under a constraint"),
+        (("train", ENV, "--target-prediction", 0.5, "--cost-form", "penalty", "--out", "no/run"),
+         "cost_form 'penalty' runs away under target_prediction"),
         (("train", ENV, "--from", "no/such/run", "--out", "no/run"), "a fork trades off from its first step"),
         (("sweep", ENV, "--lam", -1, "--out", "no/sweep"), "lam must be a finite number >= 0, actual value: -1.0"),
         (("plot", "no/such/run", "no/other/run"), "--out is needed for several runs"),

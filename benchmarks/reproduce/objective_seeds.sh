@@ -62,7 +62,6 @@ declare -A FORMS=(
   [charge_target0.75_450k_anneal_gateent0.01]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 450000 --anneal-lr --gate-ent-coef 0.01"
   [charge_target0.75_450k_anneal_gateent0.1]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 450000 --anneal-lr --gate-ent-coef 0.1"
   [charge_target0.75_600k_anneal]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 600000 --anneal-lr"
-  [penalty_target0.5_300k_anneal]="--cost-form penalty --target-prediction 0.5 --lam-kp 0.5 --steps 300000 --anneal-lr"
   [charge_target0.5_300k_anneal_foresees]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 300000 --anneal-lr --gate-reads-foreseen-error"
   [charge_target0.75_300k_anneal_foresees]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 300000 --anneal-lr --gate-reads-foreseen-error"
   [charge_target0.5_150k_ramp100k]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 150000 --bonus-ramp 100000"

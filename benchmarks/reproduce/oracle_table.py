@@ -2,7 +2,8 @@
 the runs as trained, then each gate played (``opcost frontier``), as ``success (worst seed) · energy
 per success`` (the return where the env has no success flag), and what the hindsight gate and the
 runs' own gate add over a coin on the same actors (the latter only where the coin ran within 0.05 of
-the runs' own rate: blank for a held base, which always observes).
+the runs' own rate: blank for a held base, which always observes), and the share of the hindsight
+gate's gain that the foreseen-error gate keeps (where the hindsight gate gains at all).
 
     python benchmarks/reproduce/oracle_table.py benchmarks/results/dynamic_obstacles_seeds/frontier_forks/*/
     python benchmarks/reproduce/oracle_table.py F_50k F_150k F_300k --plot by_length.png --labels 50k 150k 300k
@@ -43,6 +44,14 @@ def gain(row: dict | None, coin: dict | None) -> str:
     return f"{row[metric]['mean'] - coin[metric]['mean']:+.2f}"
 
 
+def share(row: dict | None, coin: dict | None, oracle: dict | None) -> str:
+    if row is None or coin is None or oracle is None:
+        return ""
+    metric = metric_of(row)
+    bound = oracle[metric]["mean"] - coin[metric]["mean"]
+    return f"{(row[metric]['mean'] - coin[metric]['mean']) / bound:.0%}" if bound > 0 else ""
+
+
 def rows_of(folder: Path, rows: list[dict], gates: list[str]) -> list[str]:
     trained = rows[0]  # the runs' own evaluations ("always observe" in frontiers of before the learned gates)
     own = trained.get("prediction_rate_by_steps") or trained["prediction_rate"]["mean"]
@@ -55,7 +64,8 @@ def rows_of(folder: Path, rows: list[dict], gates: list[str]) -> list[str]:
         coin, oracle = played.get("coin"), played.get("hindsight-kl")
         lines.append(f"| {folder.name} | {place} ({'n/a' if rate is None else f'{rate:.2f}'}) | {cell(trained)} | "
                      + " | ".join(cell(played.get(gate)) for gate in gates)
-                     + f" | {gain(trained, coin) if comparable else ''} | {gain(oracle, coin)} |")
+                     + f" | {gain(trained, coin) if comparable else ''} | {gain(oracle, coin)}"
+                     + f" | {share(played.get('foreseen'), coin, oracle)} |")
     return lines
 
 
@@ -98,8 +108,8 @@ def main() -> None:
     frontiers = {folder: json.loads((folder / "frontier.json").read_text())["rows"] for folder in done}
     gates = [gate for gate in GATES if any(row["gate"] == gate for rows in frontiers.values() for row in rows)]
     print("| frontier | rate played (by steps) | as trained | " + " | ".join(gates)
-          + " | as trained over the coin | hindsight-kl over the coin |")
-    print("|---" * (len(gates) + 5) + "|")
+          + " | as trained over the coin | hindsight-kl over the coin | foreseen's share of that |")
+    print("|---" * (len(gates) + 6) + "|")
     for folder, rows in frontiers.items():
         print("\n".join(rows_of(folder, rows, gates)))
     if args.plot:

@@ -24,7 +24,7 @@ import gymnasium as gym
 import opcost_gym
 from opcost_gym.envs.family import FAMILY_PACKAGES, importable_id, spec_of
 from opcost_gym.pathways import COST_FORMS
-from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS
+from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS, PENALTY_UNDER_A_BUDGET
 from opcost_gym.sb3.policy import UPDATE_RULES
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer
 from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, PIXEL_DTYPES
@@ -89,8 +89,8 @@ class TrainConfig:
     cost_form: str | None = None
     """``bonus`` (the paper's per-step reward for cheap pathways), ``charge`` (``-lam`` for observing,
     neutral in episode length) or ``penalty`` (``-lam * energy / max_energy``); by default ``charge``
-    where a constraint tunes ``lam`` (the bonus runs away under one, and is refused there), else
-    ``bonus``. ``config.json`` records the form used."""
+    where a constraint tunes ``lam`` (the bonus runs away under one, the penalty under a budget, and
+    each is refused there), else ``bonus``. ``config.json`` records the form used."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Keywords for the env (``progress_reward``, ``size``, ...)."""
     n_steps: int = 64
@@ -179,7 +179,9 @@ class TrainConfig:
             raise ValueError(f"cost_form must be one of {COST_FORMS}, actual value: {self.cost_form!r}")
         if tunes_lam and self.cost_form == "bonus":
             raise ValueError("cost_form 'bonus' runs away under a constraint (a living bonus pays a predicting gate "
-                             "for longer episodes); use 'charge' (the default there) or 'penalty'")
+                             "for longer episodes); use 'charge' (the default there), or 'penalty' under a floor")
+        if tunes_lam and self.target_prediction is not None and self.cost_form == "penalty":
+            raise ValueError(PENALTY_UNDER_A_BUDGET)
         for name in ("steps", "n_envs", "n_steps", "batch_size", "n_epochs", "k", "hidden_size", "checkpoint_every",
                      "bonus_window", "prediction_horizon"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:

@@ -211,6 +211,9 @@ class BonusSchedule(BaseCallback):
 
 
 CONSTRAINTS = ("target_prediction", "min_success", "min_return")
+PENALTY_UNDER_A_BUDGET = ("cost_form 'penalty' runs away under target_prediction (every step pays, so a gate that "
+                          "observes ends episodes sooner and lam climbs while the rate stays below the target); "
+                          "use 'charge'")
 
 
 class ConstrainedLam(BonusSchedule):
@@ -236,8 +239,10 @@ class ConstrainedLam(BonusSchedule):
     term (a PI controller, as in PID Lagrangian methods): ``lam = max(0, integral + lam_kp * error)``,
     where ``integral`` is the dual ascent above, which damps the overshoot of a gate that responds
     late; by default ``lam_kp = 0.5``. It needs a cost form where a larger ``lam`` makes observing
-    dearer (``charge`` or ``penalty``): under the paper's ``bonus``, a living bonus, a gate that predicts
-    pays for longer episodes and the rate runs away, so training refuses it. Logged: ``opcost/constraint`` (the measured rate, success or return) and
+    dearer (``charge``, or ``penalty`` under a floor): under the paper's ``bonus``, a living bonus, a
+    gate that predicts pays for longer episodes and the rate runs away, so training refuses it; under
+    ``penalty`` every step pays, a gate that observes ends episodes sooner, and a budget's ``lam``
+    climbs while the rate stays below the target, so a budget refuses it too. Logged: ``opcost/constraint`` (the measured rate, success or return) and
     ``opcost/constraint_target``.
     """
 
@@ -299,6 +304,8 @@ class ConstrainedLam(BonusSchedule):
         if "bonus" in forms:
             raise ValueError("ConstrainedLam needs cost_form 'charge' or 'penalty': under the paper's 'bonus' (a "
                              "living bonus) a predicting gate is paid for longer episodes and the rate runs away")
+        if "penalty" in forms and self.constraint == "target_prediction":
+            raise ValueError(PENALTY_UNDER_A_BUDGET)
         super()._on_training_start()
 
     def _on_step(self) -> bool:
