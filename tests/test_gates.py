@@ -16,7 +16,8 @@ from opcost_gym.experiment.config import make_env
 from opcost_gym.experiment.frontier import energy_per_success, gate_frontier, own_rate
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
 from opcost_gym.sb3.gates import (CoinGate, ExpectedErrorGate, ForeseenError, ForeseenErrorGate, HindsightGate,
-                                  PeriodicGate, RunningThreshold, fit_foreseen_error, play, realised_error)
+                                  LookaheadGate, PeriodicGate, RunningThreshold, fit_foreseen_error, play,
+                                  realised_error)
 from tests.envs import TickEnv
 
 ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
@@ -129,6 +130,47 @@ def test_an_expected_error_gate_draws_the_coming_step_from_copies_and_leaves_the
         return [gate.expected_error(model.policy, latent, np.array([2])).item() for _ in range(8)]
 
     assert draws(0) == draws(0) and len(set(draws(0))) > 1  # the obstacles' moves differ from draw to draw
+
+
+def test_a_lookahead_gate_finds_no_worth_in_observing_where_the_reward_ignores_the_actions():
+    model = tick_model()
+    env = OpCostWrapper(TickEnv(terminate_at=5))
+    env.reset(seed=0)
+    gate = LookaheadGate(env, 0.5, samples=3, horizon=8)
+    with th.inference_mode():
+        worth = gate.worth_of_observing(model.policy, th.zeros(1, 8), np.array([1]))
+    assert worth == 0.0  # each copy's return is the ticks' 1 + ... + 5, whatever it saw
+    assert env.unwrapped.tick == 0  # the played env did not move
+
+
+def test_a_lookahead_gate_plays_from_copies_and_leaves_the_played_env_alone(base):
+    model = load_model(base)
+    env = make_env(RunFolder(base).read_config())
+    never = play(model, env, LookaheadGate(env, 0.0, samples=2, horizon=3), episodes=2, seed=7)
+    assert never == play(model, env, HindsightGate(0.0), episodes=2, seed=7)  # both always observe
+    half = play(model, env, LookaheadGate(env, 0.5, samples=2, horizon=3), episodes=3, seed=7)
+    assert 0 < sum(e["predicted"] for e in half) < sum(e["steps"] for e in half)
+    obs, _ = env.reset(seed=0)
+    latent, _, _ = model.policy.unroll(model.policy.obs_to_tensor(obs)[0], th.zeros(1, 1, 16), th.ones(1))
+
+    def worths(seed):
+        gate = LookaheadGate(env, 0.5, samples=2, horizon=4, seed=seed)
+        with th.inference_mode():
+            return [gate.worth_of_observing(model.policy, latent, np.array([2])) for _ in range(4)]
+
+    assert worths(0) == worths(0) and env.unwrapped.step_count == 0
+
+
+def test_a_lookahead_gate_refuses_what_it_cannot_copy_or_roll_out():
+    env = OpCostWrapper(TickEnv())
+    for name in ("samples", "horizon"):
+        with pytest.raises(ValueError, match=rf"^{name} must be an integer >= 1, actual value: 0$"):
+            LookaheadGate(env, 0.5, **{name: 0})
+    with pytest.raises(ValueError, match="^a lookahead gate needs synchronous pathways of one tick each"):
+        LookaheadGate(OpCostWrapper(TickEnv(), k=2, asynchronous=True), 0.5)
+    env.unwrapped.lock = threading.Lock()
+    with pytest.raises(ValueError, match="^a lookahead gate needs an env that copy.deepcopy copies: "):
+        LookaheadGate(env, 0.5)
 
 
 def test_a_foreseen_error_head_fitted_on_the_expected_error_of_a_deterministic_env_is_the_one_fitted_on_the_realised():

@@ -31,7 +31,7 @@ from opcost_gym.experiment.run_folder import RunError, RunFolder, write_atomic
 from opcost_gym.experiment.seeds import over_seeds
 from opcost_gym.experiment.training import load_model
 from opcost_gym.sb3.gates import (DEFAULT_GATES, GATE_NAMES, CoinGate, ExpectedErrorGate, ForeseenErrorGate,
-                                  HindsightGate, PeriodicGate, fit_foreseen_error, play)
+                                  HindsightGate, LookaheadGate, PeriodicGate, fit_foreseen_error, play)
 
 __all__ = ["gate_frontier", "energy_per_success", "own_rate", "over_seed_runs", "DEFAULT_RATES"]
 
@@ -103,6 +103,8 @@ def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: 
         return HindsightGate(rate, name.removeprefix("hindsight-"))
     if name.startswith("expected-"):
         return ExpectedErrorGate(played, rate, score=name.removeprefix("expected-"), seed=seed)
+    if name == "lookahead":
+        return LookaheadGate(played, rate, seed=seed)
     env = _env_of(run)  # fitted afresh, even over a gate.pt of a cell stopped before its eval.json: its fit is unknown
     target = "expected" if name == "foreseen-expected" else "realised"
     gate = ForeseenErrorGate(fit_foreseen_error(model, env, rate, seed=seed, target=target, **fit), rate)

@@ -32,14 +32,15 @@ from opcost_gym.pathways import first_observing, first_predicting
 from opcost_gym.sb3.policy import OpCostPolicy
 from opcost_gym.wrappers import REWARD_EXT_KEY, FixedBeat, episode_success
 
-__all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate", "RunningThreshold",
+__all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate", "LookaheadGate",
+           "RunningThreshold",
            "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "FORESEEN_TARGETS", "GATE_NAMES",
            "DEFAULT_GATES"]
 
 HINDSIGHT_SCORES = ("kl", "latent")
 FORESEEN_TARGETS = ("realised", "expected")
 DEFAULT_GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
-GATE_NAMES = (*DEFAULT_GATES, "expected-kl", "foreseen-expected")  # these copy the env on every step: asked for by name
+GATE_NAMES = (*DEFAULT_GATES, "expected-kl", "foreseen-expected", "lookahead")  # these copy the env on every step: asked for by name
 
 
 def _check_rate(rate: float) -> float:
@@ -151,15 +152,8 @@ class ExpectedErrorGate:
             raise ValueError(f"score must be one of {HINDSIGHT_SCORES}, actual value: {score!r}")
         if not isinstance(samples, int) or samples < 1:
             raise ValueError(f"samples must be an integer >= 1, actual value: {samples!r}")
-        pathways = env.get_wrapper_attr("pathways")
-        if not _one_tick_each(pathways):
-            raise ValueError("an expected-error gate needs synchronous pathways of one tick each: its copies observe")
-        try:
-            copy.deepcopy(env)
-        except Exception as error:
-            raise ValueError(f"an expected-error gate needs an env that copy.deepcopy copies: {error}") from error
+        self.observe, self.predict = _copyable(env, "an expected-error gate")
         self.env, self.samples, self.score = env, samples, score
-        self.observe, self.predict = first_observing(pathways), first_predicting(pathways)
         self.threshold = RunningThreshold(rate, window)
         self.draws = np.random.default_rng(seed)
 
@@ -183,6 +177,72 @@ class ExpectedErrorGate:
             encoded, _, _ = policy.unroll(obs, state, starts)
             predicted, _, _ = policy.unroll(_as_predicted(obs, self.predict), state, starts)
             return realised_error(policy, encoded, predicted, self.score).mean().reshape(1)
+
+
+class LookaheadGate:
+    """Predicts where observing the coming step is worth the least return, at most the ``rate``
+    quantile of its recent worths. The worth is read from ``samples`` pairs of ``copy.deepcopy``s of
+    ``env``, the env being played: each pair shares a reseeded ``np_random``, one copy observes the
+    coming step and the other predicts it, then both play ``horizon - 1`` more steps, the actor acting
+    and a coin at ``rate`` choosing; the worth is the mean extrinsic return of the observing copies
+    less the predicting copies'. Evaluation only: it reads the env's dynamics, never the observation
+    to come. Where the one-step ``HindsightGate`` sees a step's error, it sees the run of predicted
+    steps a choice starts, so it stays ahead of a coin on an actor that acts well on any single
+    predicted step. Needs synchronous pathways and an env whose randomness is its ``np_random``."""
+
+    hindsight = False
+
+    def __init__(self, env: gym.Env, rate: float, samples: int = 4, horizon: int = 8, window: int = 1000,
+                 seed: int = 0):
+        for name, value in (("samples", samples), ("horizon", horizon)):
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, actual value: {value!r}")
+        self.observe, self.predict = _copyable(env, "a lookahead gate")
+        self.env, self.samples, self.horizon = env, samples, horizon
+        self.threshold = RunningThreshold(rate, window)
+        self.draws = np.random.default_rng(seed)
+        self.coin = CoinGate(rate)
+        self.coin.reset(self.draws)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
+        return bool(self.threshold.predicts(np.array([self.worth_of_observing(policy, hidden, action)]))[0])
+
+    def worth_of_observing(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> float:
+        """The mean return over ``horizon`` steps of the copies that observe the step after ``hidden`` and
+        ``action``, less that of the copies that predict it."""
+        n = 2 * self.samples
+        copies = []
+        for _ in range(self.samples):
+            draw = self.draws.integers(2**63)
+            for _ in range(2):
+                future = copy.deepcopy(self.env)
+                future.unwrapped.np_random = np.random.default_rng(draw)
+                copies.append(future)
+        ops = [self.observe, self.predict] * self.samples
+        actions = [action] * n
+        state = hidden.reshape(1, 1, -1).expand(1, n, -1).contiguous()
+        returns, alive = np.zeros(n), np.ones(n, dtype=bool)
+        for t in range(self.horizon):
+            stepped = {}
+            for i in np.flatnonzero(alive):
+                obs, _, terminated, truncated, info = copies[i].step(np.array([ops[i], *actions[i]]))
+                returns[i] += info[REWARD_EXT_KEY]
+                alive[i] = not (terminated or truncated)
+                stepped[i] = obs
+            rows = [i for i in stepped if alive[i]]
+            if not rows or t == self.horizon - 1:
+                break
+            obs = policy.obs_to_tensor({key: np.stack([stepped[i][key] for i in rows]) for key in stepped[rows[0]]})[0]
+            with th.inference_mode():
+                latent, last, _ = policy.unroll(obs, state[:, rows], th.zeros(len(rows)))
+            state[:, rows] = last
+            for i, sampled in zip(rows, _sample_actions(policy, latent, self.draws)):
+                actions[i] = sampled
+                ops[i] = self.predict if self.coin.choose_next(policy, None, sampled) else self.observe
+        return float(returns[0::2].mean() - returns[1::2].mean())
 
 
 def realised_error(policy: OpCostPolicy, encoded: th.Tensor, predicted: th.Tensor, score: str = "kl") -> th.Tensor:
@@ -281,7 +341,7 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
             obs_tensor = policy.obs_to_tensor(obs)[0]
             latent, hidden, _ = policy.unroll(obs_tensor, hidden, start, count=True)
             while not done:
-                action = _sample_action(policy, latent, rng)
+                action, = _sample_actions(policy, latent, rng)
                 op = predict if np.all(gate.choose_next(policy, latent, action)) and not gate.hindsight else observe
                 obs, _, terminated, truncated, info = env.step(np.array([op, *action]))
                 done, start = terminated or truncated, th.zeros(1)
@@ -307,6 +367,19 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
     return results
 
 
+def _copyable(env: gym.Env, gate: str) -> tuple[int, int]:
+    """The first observing and predicting pathways of ``env``, which ``gate`` steps copies of; a
+    ``ValueError`` where its copies could not stand for it."""
+    pathways = env.get_wrapper_attr("pathways")
+    if not _one_tick_each(pathways):
+        raise ValueError(f"{gate} needs synchronous pathways of one tick each: its copies observe")
+    try:
+        copy.deepcopy(env)
+    except Exception as error:
+        raise ValueError(f"{gate} needs an env that copy.deepcopy copies: {error}") from error
+    return first_observing(pathways), first_predicting(pathways)
+
+
 def _one_tick_each(pathways) -> bool:
     """Whether every pathway takes one tick, always: the world is the same whichever one a step takes."""
     return not any(p.random_time or p.max_ticks != 1 for p in pathways)
@@ -317,13 +390,17 @@ def _as_predicted(obs: dict[str, th.Tensor], predict: int) -> dict[str, th.Tenso
     return {**obs, "observed": th.zeros_like(obs["observed"]), "op": th.full_like(obs["op"], predict)}
 
 
-def _sample_action(policy: OpCostPolicy, latent: th.Tensor, rng: np.random.Generator) -> np.ndarray:
-    """The actor's env action from ``latent`` (one row), drawn with ``rng``; a Gaussian's clipped to the box."""
+def _sample_actions(policy: OpCostPolicy, latent: th.Tensor, rng: np.random.Generator) -> list[np.ndarray]:
+    """The actor's env action from each row of ``latent``, drawn with ``rng`` row by row; a Gaussian's
+    clipped to the box."""
     if policy.continuous:
         actor = policy.actor_distribution(latent)
         low, high = policy.action_space.low[1:], policy.action_space.high[1:]
-        return np.clip(rng.normal(actor.mean[0].numpy(), actor.stddev[0].numpy()), low, high).astype(np.float32)
-    return np.array([rng.choice(logits.shape[1], p=_probs(logits)) for logits in policy.actor_logits(latent)])
+        return [np.clip(rng.normal(mean.numpy(), std.numpy()), low, high).astype(np.float32)
+                for mean, std in zip(actor.mean, actor.stddev)]
+    logits = policy.actor_logits(latent)
+    return [np.array([rng.choice(head.shape[1], p=_probs(head[row:row + 1])) for head in logits])
+            for row in range(latent.shape[0])]
 
 
 def _probs(logits: th.Tensor) -> np.ndarray:
