@@ -159,6 +159,10 @@ def test_a_lookahead_gate_plays_from_copies_and_leaves_the_played_env_alone(base
             return [gate.worth_of_observing(model.policy, latent, np.array([2])) for _ in range(4)]
 
     assert worths(0) == worths(0) and env.unwrapped.step_count == 0
+    own = play(model, env, LookaheadGate(env, 0.5, samples=2, horizon=3, continuation="own"), episodes=3, seed=7)
+    assert 0 < sum(e["predicted"] for e in own) < sum(e["steps"] for e in own)
+    probs = model.policy.gate_probs(latent, model.policy.obs_to_tensor(obs)[0])
+    assert probs.shape == (1, 2) and th.allclose(probs.sum(dim=1), th.ones(1))
 
 
 def test_a_lookahead_gate_refuses_what_it_cannot_copy_or_roll_out():
@@ -166,6 +170,8 @@ def test_a_lookahead_gate_refuses_what_it_cannot_copy_or_roll_out():
     for name in ("samples", "horizon"):
         with pytest.raises(ValueError, match=rf"^{name} must be an integer >= 1, actual value: 0$"):
             LookaheadGate(env, 0.5, **{name: 0})
+    with pytest.raises(ValueError, match=r"^continuation must be one of \('coin', 'own'\), actual value: 'learned'$"):
+        LookaheadGate(env, 0.5, continuation="learned")
     with pytest.raises(ValueError, match="^a lookahead gate needs synchronous pathways of one tick each"):
         LookaheadGate(OpCostWrapper(TickEnv(), k=2, asynchronous=True), 0.5)
     env.unwrapped.lock = threading.Lock()

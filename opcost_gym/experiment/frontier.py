@@ -103,8 +103,8 @@ def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: 
         return HindsightGate(rate, name.removeprefix("hindsight-"))
     if name.startswith("expected-"):
         return ExpectedErrorGate(played, rate, score=name.removeprefix("expected-"), seed=seed)
-    if name == "lookahead":
-        return LookaheadGate(played, rate, seed=seed)
+    if name.startswith("lookahead"):
+        return LookaheadGate(played, rate, continuation="own" if name == "lookahead-own" else "coin", seed=seed)
     env = _env_of(run)  # fitted afresh, even over a gate.pt of a cell stopped before its eval.json: its fit is unknown
     target = "expected" if name == "foreseen-expected" else "realised"
     gate = ForeseenErrorGate(fit_foreseen_error(model, env, rate, seed=seed, target=target, **fit), rate)

@@ -33,14 +33,14 @@ from opcost_gym.sb3.policy import OpCostPolicy
 from opcost_gym.wrappers import REWARD_EXT_KEY, FixedBeat, episode_success
 
 __all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate", "LookaheadGate",
-           "RunningThreshold",
-           "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "FORESEEN_TARGETS", "GATE_NAMES",
-           "DEFAULT_GATES"]
+           "RunningThreshold", "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "FORESEEN_TARGETS",
+           "LOOKAHEAD_CONTINUATIONS", "GATE_NAMES", "DEFAULT_GATES"]
 
 HINDSIGHT_SCORES = ("kl", "latent")
 FORESEEN_TARGETS = ("realised", "expected")
+LOOKAHEAD_CONTINUATIONS = ("coin", "own")
 DEFAULT_GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
-GATE_NAMES = (*DEFAULT_GATES, "expected-kl", "foreseen-expected", "lookahead")  # these copy the env on every step: asked for by name
+GATE_NAMES = (*DEFAULT_GATES, "expected-kl", "foreseen-expected", "lookahead", "lookahead-own")  # these copy the env on every step: asked for by name
 
 
 def _check_rate(rate: float) -> float:
@@ -184,21 +184,24 @@ class LookaheadGate:
     quantile of its recent worths. The worth is read from ``samples`` pairs of ``copy.deepcopy``s of
     ``env``, the env being played: each pair shares a reseeded ``np_random``, one copy observes the
     coming step and the other predicts it, then both play ``horizon - 1`` more steps, the actor acting
-    and a coin at ``rate`` choosing; the worth is the mean extrinsic return of the observing copies
-    less the predicting copies'. Evaluation only: it reads the env's dynamics, never the observation
-    to come. Where the one-step ``HindsightGate`` sees a step's error, it sees the run of predicted
-    steps a choice starts, so it stays ahead of a coin on an actor that acts well on any single
-    predicted step. Needs synchronous pathways and an env whose randomness is its ``np_random``."""
+    and the ``continuation`` choosing: a coin at ``rate`` (``"coin"``), or the model's own gate head
+    (``"own"``, for a learned gate's fork: a one-step improvement on the gate its actor trained
+    with). The worth is the mean extrinsic return of the observing copies less the predicting
+    copies'. Evaluation only: it reads the env's dynamics, never the observation to come. Where the
+    one-step ``HindsightGate`` sees a step's error, it sees the run of steps a choice starts. Needs
+    synchronous pathways and an env whose randomness is its ``np_random``."""
 
     hindsight = False
 
-    def __init__(self, env: gym.Env, rate: float, samples: int = 4, horizon: int = 8, window: int = 1000,
-                 seed: int = 0):
+    def __init__(self, env: gym.Env, rate: float, samples: int = 4, horizon: int = 8, continuation: str = "coin",
+                 window: int = 1000, seed: int = 0):
         for name, value in (("samples", samples), ("horizon", horizon)):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, actual value: {value!r}")
+        if continuation not in LOOKAHEAD_CONTINUATIONS:
+            raise ValueError(f"continuation must be one of {LOOKAHEAD_CONTINUATIONS}, actual value: {continuation!r}")
         self.observe, self.predict = _copyable(env, "a lookahead gate")
-        self.env, self.samples, self.horizon = env, samples, horizon
+        self.env, self.samples, self.horizon, self.continuation = env, samples, horizon, continuation
         self.threshold = RunningThreshold(rate, window)
         self.draws = np.random.default_rng(seed)
         self.coin = CoinGate(rate)
@@ -239,9 +242,13 @@ class LookaheadGate:
             with th.inference_mode():
                 latent, last, _ = policy.unroll(obs, state[:, rows], th.zeros(len(rows)))
             state[:, rows] = last
-            for i, sampled in zip(rows, _sample_actions(policy, latent, self.draws)):
+            gate = policy.gate_probs(latent, obs).double().numpy() if self.continuation == "own" else None
+            for row, (i, sampled) in enumerate(zip(rows, _sample_actions(policy, latent, self.draws))):
                 actions[i] = sampled
-                ops[i] = self.predict if self.coin.choose_next(policy, None, sampled) else self.observe
+                if gate is not None:
+                    ops[i] = self.draws.choice(gate.shape[1], p=gate[row] / gate[row].sum())
+                else:
+                    ops[i] = self.predict if self.coin.choose_next(policy, None, sampled) else self.observe
         return float(returns[0::2].mean() - returns[1::2].mean())
 
 

@@ -471,6 +471,10 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         gate = Categorical(logits=self.gate_net(th.cat(gate_inputs, dim=1)), validate_args=False)
         return GatedActions(gate, self.actor_distribution(latent))
 
+    def gate_probs(self, latent: th.Tensor, obs: dict[str, th.Tensor]) -> th.Tensor:
+        """The gate's probability of each pathway from ``latent`` (and the inputs of ``obs`` it reads)."""
+        return self._distribution(latent, obs).gate.probs
+
     def actor_logits(self, latent: th.Tensor) -> tuple[th.Tensor, ...]:
         """The actor's logits from ``latent``, one tensor per env action dimension (discrete actions)."""
         return th.split(self.actor_net(latent), [int(n) for n in self.action_space.nvec[1:]], dim=1)
