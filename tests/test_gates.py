@@ -165,18 +165,23 @@ def test_a_lookahead_gate_plays_from_copies_and_leaves_the_played_env_alone(base
     assert probs.shape == (1, 2) and th.allclose(probs.sum(dim=1), th.ones(1))
 
 
-def test_a_lookahead_gate_refuses_what_it_cannot_copy_or_roll_out():
+def test_a_lookahead_gate_refuses_what_it_cannot_roll_out():
     env = OpCostWrapper(TickEnv())
     for name in ("samples", "horizon"):
         with pytest.raises(ValueError, match=rf"^{name} must be an integer >= 1, actual value: 0$"):
             LookaheadGate(env, 0.5, **{name: 0})
     with pytest.raises(ValueError, match=r"^continuation must be one of \('coin', 'own'\), actual value: 'learned'$"):
         LookaheadGate(env, 0.5, continuation="learned")
-    with pytest.raises(ValueError, match="^a lookahead gate needs synchronous pathways of one tick each"):
-        LookaheadGate(OpCostWrapper(TickEnv(), k=2, asynchronous=True), 0.5)
+
+
+@pytest.mark.parametrize("gate, name", [(ExpectedErrorGate, "an expected-error gate"), (LookaheadGate, "a lookahead gate")])
+def test_a_gate_that_steps_copies_of_the_env_refuses_an_env_its_copies_cannot_stand_for(gate, name):
+    with pytest.raises(ValueError, match=f"^{name} needs synchronous pathways of one tick each"):
+        gate(OpCostWrapper(TickEnv(), k=2, asynchronous=True), 0.5)
+    env = OpCostWrapper(TickEnv())
     env.unwrapped.lock = threading.Lock()
-    with pytest.raises(ValueError, match="^a lookahead gate needs an env that copy.deepcopy copies: "):
-        LookaheadGate(env, 0.5)
+    with pytest.raises(ValueError, match=f"^{name} needs an env that copy.deepcopy copies: "):
+        gate(env, 0.5)
 
 
 def test_a_foreseen_error_head_fitted_on_the_expected_error_of_a_deterministic_env_is_the_one_fitted_on_the_realised():
@@ -190,17 +195,12 @@ def test_a_foreseen_error_head_fitted_on_the_expected_error_of_a_deterministic_e
         fit_foreseen_error(model, env, 0.5, target="mean")
 
 
-def test_an_expected_error_gate_refuses_what_it_cannot_copy_or_sample():
+def test_an_expected_error_gate_refuses_what_it_cannot_sample():
     env = OpCostWrapper(TickEnv())
     with pytest.raises(ValueError, match=r"^samples must be an integer >= 1, actual value: 0$"):
         ExpectedErrorGate(env, 0.5, samples=0)
     with pytest.raises(ValueError, match="^score must be one of"):
         ExpectedErrorGate(env, 0.5, score="loss")
-    with pytest.raises(ValueError, match="^an expected-error gate needs synchronous pathways of one tick each"):
-        ExpectedErrorGate(OpCostWrapper(TickEnv(), k=2, asynchronous=True), 0.5)
-    env.unwrapped.lock = threading.Lock()
-    with pytest.raises(ValueError, match="^an expected-error gate needs an env that copy.deepcopy copies: "):
-        ExpectedErrorGate(env, 0.5)
 
 
 def test_a_foreseen_error_head_is_fitted_from_its_seed_alone():
