@@ -647,15 +647,15 @@ def test_the_two_stream_agent_trains_a_gaussian_actor_beside_its_categorical_gat
 
 def test_reference_gates_play_a_gaussian_actor():
     from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
-    from opcost_gym.sb3.gates import CoinGate, HindsightGate, fit_foreseen_error, play
+    from opcost_gym.sb3.gates import CoinGate, ForeseenErrorGate, HindsightGate, fit_foreseen_error, play
 
     env = opcost_gym.make("Pendulum-v1", action_layout="box", cost_form="charge")
     model = OpCostPPO(OpCostPolicy, env, n_steps=64, batch_size=64, seed=0, device="cpu")
-    for gate in (CoinGate(0.5), HindsightGate(0.5, "kl")):
+    head = fit_foreseen_error(model, env, 0.5, episodes=1, rounds=1, epochs=1)
+    assert head.continuous and head.action_dims == [1]  # it reads Pendulum's torque as it is
+    for gate in (CoinGate(0.5), HindsightGate(0.5, "kl"), ForeseenErrorGate(head, 0.5)):
         episodes = play(model, env, gate, episodes=1, seed=0)
         assert episodes[0]["steps"] == 200 and 0.3 < episodes[0]["prediction_rate"] < 0.7
-    with pytest.raises(ValueError, match="needs discrete env actions"):
-        fit_foreseen_error(model, env, 0.5, episodes=1)
 
 
 def test_the_random_gate_draws_the_pathway_of_a_box_layout():
