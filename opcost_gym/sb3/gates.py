@@ -204,8 +204,6 @@ class LookaheadGate:
         self.env, self.samples, self.horizon, self.continuation = env, samples, horizon, continuation
         self.threshold = RunningThreshold(rate, window)
         self.draws = np.random.default_rng(seed)
-        self.coin = CoinGate(rate)
-        self.coin.reset(self.draws)
 
     def reset(self, rng: np.random.Generator) -> None:
         pass
@@ -247,8 +245,8 @@ class LookaheadGate:
                 actions[i] = sampled
                 if gate is not None:
                     ops[i] = self.draws.choice(gate.shape[1], p=gate[row] / gate[row].sum())
-                else:
-                    ops[i] = self.predict if self.coin.choose_next(policy, None, sampled) else self.observe
+                else:  # a coin at the rate
+                    ops[i] = self.predict if self.draws.random() < self.threshold.rate else self.observe
         return float(returns[0::2].mean() - returns[1::2].mean())
 
 

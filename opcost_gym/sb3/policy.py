@@ -464,16 +464,18 @@ class OpCostPolicy(RecurrentActorCriticPolicy):
         self.load_state_dict(state_dict)
 
     def _distribution(self, latent: th.Tensor, obs: dict[str, th.Tensor]) -> GatedActions:
+        return GatedActions(self._gate_distribution(latent, obs), self.actor_distribution(latent))
+
+    def _gate_distribution(self, latent: th.Tensor, obs: dict[str, th.Tensor]) -> Categorical:
         gate_inputs = [latent] + [preprocess_obs(obs[key], self.observation_space[key]).reshape(len(latent), -1)
                                   for key in self.gate_keys]
         if self.error_net is not None:
             gate_inputs.append(self.foreseen_error(latent).detach().unsqueeze(1))
-        gate = Categorical(logits=self.gate_net(th.cat(gate_inputs, dim=1)), validate_args=False)
-        return GatedActions(gate, self.actor_distribution(latent))
+        return Categorical(logits=self.gate_net(th.cat(gate_inputs, dim=1)), validate_args=False)
 
     def gate_probs(self, latent: th.Tensor, obs: dict[str, th.Tensor]) -> th.Tensor:
         """The gate's probability of each pathway from ``latent`` (and the inputs of ``obs`` it reads)."""
-        return self._distribution(latent, obs).gate.probs
+        return self._gate_distribution(latent, obs).probs
 
     def actor_logits(self, latent: th.Tensor) -> tuple[th.Tensor, ...]:
         """The actor's logits from ``latent``, one tensor per env action dimension (discrete actions)."""
