@@ -13,6 +13,7 @@ from opcost_gym import OpCostWrapper
 from opcost_gym.cli import app
 from opcost_gym.experiment import RunError, RunFolder, TrainConfig, evaluate, load_model, read_traces, train
 from opcost_gym.experiment.config import make_env
+from opcost_gym.experiment import frontier as frontier_module
 from opcost_gym.experiment.frontier import energy_per_success, gate_frontier, own_rate
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
 from opcost_gym.sb3.gates import (CoinGate, ExpectedErrorGate, ForeseenError, ForeseenErrorGate, HindsightGate,
@@ -191,8 +192,23 @@ def test_a_foreseen_error_head_fitted_on_the_expected_error_of_a_deterministic_e
     expected = fit_foreseen_error(model, env, 0.5, episodes=3, rounds=2, epochs=2, target="expected", samples=1)
     for name, value in realised.state_dict().items():
         th.testing.assert_close(expected.state_dict()[name], value, rtol=0, atol=0)
-    with pytest.raises(ValueError, match=r"^target must be one of \('realised', 'expected'\), actual value: 'mean'$"):
+    with pytest.raises(ValueError, match=r"^target must be one of \('realised', 'expected', 'lookahead'\), "
+                                          r"actual value: 'mean'$"):
         fit_foreseen_error(model, env, 0.5, target="mean")
+
+
+def test_a_foreseen_error_head_fitted_on_the_lookahead_regresses_on_its_worth_of_observing(monkeypatch):
+    monkeypatch.setattr(LookaheadGate, "worth_of_observing", lambda self, policy, hidden, action: float(action[0]))
+    model = tick_model()
+    env = OpCostWrapper(TickEnv(terminate_at=9))
+    head = fit_foreseen_error(model, env, 0.5, episodes=4, rounds=2, epochs=100, target="lookahead")
+    seen = []
+    play(model, env, HindsightGate(0.5), episodes=2, seed=9, record=lambda h, a, *_: seen.append(h))
+    hidden = th.cat(seen)
+    with th.inference_mode():
+        for action in range(3):  # each step's worth, here its action, is what the head learned to foresee
+            foreseen = head(hidden, th.full((len(hidden), 1), action))
+            assert th.allclose(foreseen, th.full_like(foreseen, float(action)), atol=0.1)
 
 
 def test_an_expected_error_gate_refuses_what_it_cannot_sample():
@@ -364,6 +380,15 @@ def test_the_frontier_records_how_a_foreseen_gate_was_fitted_and_refuses_other_f
     assert cell.read_eval()["fit"] == {"episodes": 4, "rounds": 1} and cell.gate_file.read_bytes() != fitted_before
     with pytest.raises(ValueError, match=r"^fit_rounds must be an integer >= 1, actual value: 0$"):
         gate_frontier([base], out, rates=(0.5,), gates=("foreseen",), fit_rounds=0)
+
+
+def test_the_frontier_fits_a_foreseen_gate_on_the_target_its_name_gives(base, tmp_path, monkeypatch):
+    targets = []
+    monkeypatch.setattr(frontier_module, "fit_foreseen_error",
+                        lambda *args, target, **kwargs: targets.append(target) or fit_foreseen_error(*args, target=target, **kwargs))
+    gates = ("foreseen", "foreseen-expected", "foreseen-lookahead")
+    gate_frontier([base], tmp_path, rates=(0.5,), gates=gates, episodes=1, fit_episodes=1, fit_rounds=1)
+    assert targets == ["realised", "expected", "lookahead"]
 
 
 def test_the_frontier_of_an_env_without_a_success_flag_tabulates_the_return(tmp_path):

@@ -106,7 +106,7 @@ def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: 
     if name.startswith("lookahead"):
         return LookaheadGate(played, rate, continuation="own" if name == "lookahead-own" else "coin", seed=seed)
     env = _env_of(run)  # fitted afresh, even over a gate.pt of a cell stopped before its eval.json: its fit is unknown
-    target = "expected" if name == "foreseen-expected" else "realised"
+    target = name.removeprefix("foreseen-") if name != "foreseen" else "realised"
     gate = ForeseenErrorGate(fit_foreseen_error(model, env, rate, seed=seed, target=target, **fit), rate)
     env.close()
     cell.path.mkdir(parents=True, exist_ok=True)

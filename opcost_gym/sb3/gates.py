@@ -6,11 +6,13 @@ state comes from the encoder or the predictor.
 * ``CoinGate`` and ``PeriodicGate``: the floor, deciding without looking (deployable).
 * ``ForeseenErrorGate``: observes where a regression head on ``(h_t, a_t)`` foresees that the coming
   prediction would change the actor's choice (deployable); ``fit_foreseen_error`` trains the head, on
-  the realised error or on the ``ExpectedErrorGate``'s.
+  the realised error, on the ``ExpectedErrorGate``'s or on the ``LookaheadGate``'s worth.
 * ``HindsightGate``: sees both the encoding and the prediction at every step and predicts where they
   differ least, by the actor's KL or the latent error (evaluation only: the bound).
 * ``ExpectedErrorGate``: predicts where the error is least on average over draws of the coming step
   from copies of the env (evaluation only: the bound of a gate that foresees the error).
+* ``LookaheadGate``: predicts where observing is worth the least return over the next steps, played
+  out in copies of the env (evaluation only).
 * ``play``: episodes of a model under a gate, with each one's success, prediction rate and energy.
 
 A rated gate predicts a fraction ``rate`` of the steps; ``RunningThreshold`` sets its threshold at
@@ -37,10 +39,10 @@ __all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "Ex
            "LOOKAHEAD_CONTINUATIONS", "GATE_NAMES", "DEFAULT_GATES"]
 
 HINDSIGHT_SCORES = ("kl", "latent")
-FORESEEN_TARGETS = ("realised", "expected")
+FORESEEN_TARGETS = ("realised", "expected", "lookahead")
 LOOKAHEAD_CONTINUATIONS = ("coin", "own")
 DEFAULT_GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
-GATE_NAMES = (*DEFAULT_GATES, "expected-kl", "foreseen-expected", "lookahead", "lookahead-own")  # these copy the env on every step: asked for by name
+GATE_NAMES = (*DEFAULT_GATES, "expected-kl", "foreseen-expected", "lookahead", "lookahead-own", "foreseen-lookahead")  # these copy the env on every step: asked for by name
 
 
 def _check_rate(rate: float) -> float:
@@ -419,10 +421,12 @@ def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, ro
     over ``rounds`` rounds of ``episodes`` episodes on ``env``: the first with the latents chosen by
     the ``target``'s gate at ``rate``, each later one by the head fitted so far, so that it also learns
     the states its own choices lead to. ``target`` is what each step's error is read from:
-    ``"realised"``, its realised error, the env observing every step (a ``HindsightGate``); or
+    ``"realised"``, its realised error, the env observing every step (a ``HindsightGate``);
     ``"expected"``, its mean error over ``samples`` draws from copies of ``env`` (an
     ``ExpectedErrorGate``, for envs that ``copy.deepcopy`` copies), a target without the noise of one
-    draw. The same ``seed`` fits the same head, whatever torch's global generator holds."""
+    draw; or ``"lookahead"``, the return that observing it is worth over the next steps (a
+    ``LookaheadGate``'s, with its defaults), which sees the run of steps a choice starts. The same
+    ``seed`` fits the same head, whatever torch's global generator holds."""
     policy: OpCostPolicy = model.policy
     if target not in FORESEEN_TARGETS:
         raise ValueError(f"target must be one of {FORESEEN_TARGETS}, actual value: {target!r}")
@@ -440,11 +444,10 @@ def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, ro
     def record_seen(hidden, action, encoded, predicted):
         record(hidden, action, realised_error(policy, encoded, predicted, score))
 
-    expected = target == "expected"
-    oracle = ExpectedErrorGate(env, rate, samples, score, seed=seed) if expected else None
-    behaviour: Any = _Distilling(oracle, None, record) if expected else HindsightGate(rate, score)
+    oracle = _oracle(target, env, rate, samples, score, seed)
+    behaviour: Any = HindsightGate(rate, score) if oracle is None else _Distilling(*oracle, None, record)
     for round_ in range(rounds):
-        play(model, env, behaviour, episodes, seed=seed + round_ * episodes, record=None if expected else record_seen)
+        play(model, env, behaviour, episodes, seed=seed + round_ * episodes, record=record_seen if oracle is None else None)
         x, y = th.cat(features), th.cat(targets)
         generator = th.Generator().manual_seed(seed + round_)
         for _ in range(epochs):
@@ -453,27 +456,39 @@ def fit_foreseen_error(model, env: gym.Env, rate: float, episodes: int = 100, ro
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
-        behaviour = _Distilling(oracle, ForeseenErrorGate(head, rate), record) if expected else _SeenForeseen(head, rate)
+        behaviour = _SeenForeseen(head, rate) if oracle is None else _Distilling(*oracle, ForeseenErrorGate(head, rate), record)
     return head.eval()
 
 
+def _oracle(target: str, env: gym.Env, rate: float, samples: int, score: str, seed: int):
+    """The threshold and the per-step score of the gate a ``target`` other than the realised error
+    distils; ``None`` for the realised error."""
+    if target == "expected":
+        gate = ExpectedErrorGate(env, rate, samples, score, seed=seed)
+        return gate.threshold, gate.expected_error
+    if target == "lookahead":
+        gate = LookaheadGate(env, rate, seed=seed)
+        return gate.threshold, lambda policy, hidden, action: th.tensor([gate.worth_of_observing(policy, hidden, action)])
+    return None
+
+
 class _Distilling:
-    """Plays ``gate`` (the ``oracle``'s own choice where ``None``) and records, at every step, the
-    ``oracle``'s expected error, so that rounds of ``fit_foreseen_error`` regress on it."""
+    """Plays ``gate`` (the oracle's own choice, by its ``threshold``, where ``None``) and records, at every
+    step, the oracle's ``score`` of it, so that rounds of ``fit_foreseen_error`` regress on it."""
 
     hindsight = False
 
-    def __init__(self, oracle: ExpectedErrorGate, gate: ForeseenErrorGate | None, record):
-        self.oracle, self.gate, self.record = oracle, gate, record
+    def __init__(self, threshold: RunningThreshold, score, gate: ForeseenErrorGate | None, record):
+        self.threshold, self.score, self.gate, self.record = threshold, score, gate, record
 
     def reset(self, rng: np.random.Generator) -> None:
         pass
 
     def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
-        error = self.oracle.expected_error(policy, hidden, action)
-        self.record(hidden, action, error)
+        score = self.score(policy, hidden, action)
+        self.record(hidden, action, score)
         if self.gate is None:
-            return bool(self.oracle.threshold.predicts(error.numpy())[0])
+            return bool(self.threshold.predicts(score.numpy())[0])
         return bool(self.gate.choose_next(policy, hidden, action)[0])
 
 
