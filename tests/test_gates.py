@@ -41,6 +41,14 @@ def test_a_running_threshold_predicts_below_its_quantile_once_warm():
         RunningThreshold(1.5)
 
 
+def test_a_running_threshold_breaks_ties_at_random_to_hold_its_rate():
+    assert RunningThreshold(0.25, warmup=0).predicts(np.zeros(400)).all()  # without ties: every tie predicts
+    ties = RunningThreshold(0.25, warmup=0, ties=np.random.default_rng(0))
+    predicted = np.concatenate([ties.predicts([-1.0] * 10 + [0.0] * 30 + [1.0] * 60) for _ in range(20)])
+    assert 0.23 <= predicted.mean() <= 0.27  # all of the lowest tenth, a fraction of the zeros, none of the ones
+    assert predicted.reshape(20, 100)[:, :10].all() and not predicted.reshape(20, 100)[:, 40:].any()
+
+
 @pytest.mark.parametrize("rate, pattern", [(0.5, [True, False] * 4), (0.75, [True, True, True, False] * 2)])
 def test_a_periodic_gate_observes_on_a_beat(rate, pattern):
     gate = PeriodicGate(rate)

@@ -53,12 +53,14 @@ def _check_rate(rate: float) -> float:
 
 class RunningThreshold:
     """Predict where a score is at most the ``rate`` quantile of the last ``window`` scores (lower is
-    safer to predict); observe until ``warmup`` scores are in."""
+    safer to predict); observe until ``warmup`` scores are in. With ``ties``, a generator, a score equal
+    to the quantile is predicted with the chance that holds the rate over the window's scores at that
+    level, for scores that often tie (a return that observing leaves exactly unchanged)."""
 
-    def __init__(self, rate: float, window: int = 1000, warmup: int = 10):
+    def __init__(self, rate: float, window: int = 1000, warmup: int = 10, ties: np.random.Generator | None = None):
         self.rate = _check_rate(rate)
         self.scores: deque[float] = deque(maxlen=window)
-        self.warmup = warmup
+        self.warmup, self.ties = warmup, ties
 
     def predicts(self, scores: np.ndarray) -> np.ndarray:
         """For each of ``scores`` (one per env), whether to predict."""
@@ -66,7 +68,14 @@ class RunningThreshold:
         self.scores.extend(scores.tolist())
         if self.rate == 0 or len(self.scores) < self.warmup:
             return np.zeros(len(scores), dtype=bool)
-        return scores <= (np.inf if self.rate == 1 else np.quantile(self.scores, self.rate))
+        threshold = np.inf if self.rate == 1 else np.quantile(self.scores, self.rate)
+        predicted = scores <= threshold
+        tied = scores == threshold
+        if self.ties is not None and tied.any():
+            window = np.asarray(self.scores)
+            share = (self.rate - np.mean(window < threshold)) / np.mean(window == threshold)
+            predicted[tied] = self.ties.random(int(tied.sum())) < share
+        return predicted
 
 
 class Gate(Protocol):
@@ -190,8 +199,9 @@ class LookaheadGate:
     (``"own"``, for a learned gate's fork: a one-step improvement on the gate its actor trained
     with). The worth is the mean extrinsic return of the observing copies less the predicting
     copies'. Evaluation only: it reads the env's dynamics, never the observation to come. Where the
-    one-step ``HindsightGate`` sees a step's error, it sees the run of steps a choice starts. Needs
-    synchronous pathways and an env whose randomness is its ``np_random``."""
+    one-step ``HindsightGate`` sees a step's error, it sees the run of steps a choice starts. Many
+    steps are worth exactly nothing; ties at the threshold are broken at random, so the rate holds.
+    Needs synchronous pathways and an env whose randomness is its ``np_random``."""
 
     hindsight = False
 
@@ -204,8 +214,8 @@ class LookaheadGate:
             raise ValueError(f"continuation must be one of {LOOKAHEAD_CONTINUATIONS}, actual value: {continuation!r}")
         self.observe, self.predict = _copyable(env, "a lookahead gate")
         self.env, self.samples, self.horizon, self.continuation = env, samples, horizon, continuation
-        self.threshold = RunningThreshold(rate, window)
         self.draws = np.random.default_rng(seed)
+        self.threshold = RunningThreshold(rate, window, ties=self.draws)
 
     def reset(self, rng: np.random.Generator) -> None:
         pass
