@@ -22,8 +22,8 @@ from pathlib import Path
 from opcost_gym.experiment.plots import plt, save_figure
 
 RATE_MATCH = 0.05  # the runs' own gate is judged against the coin only at about the rate it ran at
-GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent", "expected-kl", "foreseen-expected", "lookahead",
-         "lookahead-own")
+GATES = ("coin", "periodic", "foreseen", "foreseen-lookahead", "hindsight-kl", "hindsight-latent", "expected-kl",
+         "foreseen-expected", "lookahead", "lookahead-own")
 
 
 def metric_of(row: dict) -> str:
