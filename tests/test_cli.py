@@ -798,6 +798,17 @@ def test_a_fork_whose_gate_reads_the_foreseen_error_starts_from_the_base_and_fit
     assert invoke("eval", fork, "--episodes", 2).exit_code == 0
 
 
+def test_a_fork_that_trains_only_the_gate_keeps_the_base_actor_and_predictor(base_run, tmp_path):
+    fork = tmp_path / "fork"
+    result = invoke("train", ENV, "--steps", 64, *TINY, "--from", base_run, "--bonus-after", 0,
+                    "--target-prediction", 0.5, "--train-only-gate", "--out", fork)
+    assert result.exit_code == 0, result.output
+    base, trained = (OpCostPPO.load(run / "model.zip").policy.state_dict() for run in (base_run, fork))
+    changed = {key for key in base if not th.equal(base[key], trained[key])}
+    assert changed and all(key.startswith(("gate_net.", "value_net.")) for key in changed)
+    assert invoke("eval", fork, "--episodes", 2).exit_code == 0
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -813,6 +824,9 @@ def test_a_fork_whose_gate_reads_the_foreseen_error_starts_from_the_base_and_fit
         (("--from", "{base}", "--curriculum", '[{"size": 5}]'), "a fork starts from a solved run: it takes no curriculum"),
         (("--from", "{base}", "--bonus-after", 0, "--env-kwargs", '{"progress_reward": 0.5}'),
          "its env_kwargs differ from this run's"),
+        (("--train-only-gate",), "train_only_gate trains the learned gate of a fork alone"),
+        (("--from", "{base}", "--bonus-after", 0, "--train-only-gate", "--random-gate", 0.5),
+         "train_only_gate trains the learned gate of a fork alone"),
     ],
 )
 def test_forks_that_are_refused(args, message, base_run, trained_run, tmp_path):

@@ -333,6 +333,21 @@ def test_a_held_gate_observes_and_is_not_trained_until_released():
     assert not all(th.equal(model.policy.state_dict()[key], after[key]) for key in after if key.startswith("gate_net"))
 
 
+def test_train_only_gate_changes_the_gate_head_and_its_value_head_alone_and_survives_save_and_load(tmp_path):
+    wrappers = [OpCostWrapper(TickEnv(terminate_at=5), lam=0.5), OpCostWrapper(TickEnv(truncate_at=3), lam=0.5)]
+    model = tick_model(wrappers, train_only_gate=True, prediction_coef=1.0)
+    before = copy.deepcopy(model.policy.state_dict())
+    model.learn(32)
+    after = model.policy.state_dict()
+    changed = {key for key in after if not th.equal(after[key], before[key])}
+    assert changed and all(key.startswith(("gate_net.", "value_net.")) for key in changed)
+    assert any(key.startswith("gate_net.") for key in changed) and any(key.startswith("value_net.") for key in changed)
+    loaded = OpCostPPO.load(_saved(model, tmp_path))
+    assert loaded.train_only_gate
+    assert {name for name, p in loaded.policy.named_parameters() if p.requires_grad} == \
+        {name for name in dict(loaded.policy.named_parameters()) if name.startswith(("gate_net.", "value_net."))}
+
+
 @pytest.mark.parametrize("n_steps, batch_size, length, given",
                          [(8, 16, 8, None), (8, 8, 8, None), (8, 4, 4, None), (8, 8, 2, 2)])
 def test_minibatches_are_whole_shuffled_sequences_each_from_its_stored_hidden_state(n_steps, batch_size, length, given):

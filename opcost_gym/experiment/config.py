@@ -166,6 +166,10 @@ class TrainConfig:
     a fork whose pathways a ``ForeseenErrorGate`` chooses at ``target_prediction`` (fitted on the base
     before the fork and on the trained model after it), so the actor learns on predicted latents and
     the rate holds by construction."""
+    train_only_gate: bool = False
+    """A fork in which only the learned gate trains (its head and the gate stream's value head): the
+    encoders, predictor and actor keep the base's weights, so the gate's choice is judged on the very
+    actor and predictor the reference gates of ``opcost frontier`` play on the base."""
 
     def __post_init__(self):
         _check_env_id(self.env_id)
@@ -263,6 +267,12 @@ class TrainConfig:
                                  "--target-prediction, the rate it predicts at")
             if self.asynchronous or self.random_gate is not None or self.random_pathways is not None:
                 raise ValueError("gate 'foreseen' needs synchronous pathways and no random_gate or random_pathways")
+        if self.train_only_gate and (self.algo != "opcost-ppo" or self.fork_from is None or self.gate != "learned"
+                                     or self.random_gate is not None or self.random_pathways is not None
+                                     or self.gate_reads_foreseen_error):
+            raise ValueError("train_only_gate trains the learned gate of a fork alone: it needs algo 'opcost-ppo', a base "
+                             "to fork (--from), the learned gate, and no random_gate, random_pathways or "
+                             "gate_reads_foreseen_error")
         if self.bonus_ramp < 0:
             raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
 

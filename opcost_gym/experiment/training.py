@@ -306,5 +306,6 @@ def _algo_kwargs(config: TrainConfig) -> dict[str, Any]:
     )
     if config.algo == "opcost-ppo":
         kwargs.update(gate_ent_coef=config.gate_ent_coef, hold_gate=config.hold_gate,
-                      prediction_coef=config.prediction_coef, sequence_length=config.sequence_length)
+                      prediction_coef=config.prediction_coef, sequence_length=config.sequence_length,
+                      train_only_gate=config.train_only_gate)
     return kwargs

@@ -29,6 +29,9 @@ from opcost_gym.wrappers import REWARD_EXT_KEY, TICKS_KEY
 __all__ = ["OpCostPPO", "TwoStreamRolloutBuffer", "gae", "clipped_surrogate", "two_stream_loss"]
 
 
+GATE_STREAM_PARAMETERS = ("gate_net.", "value_net.")  # what learns under ``train_only_gate``
+
+
 def gae(
     rewards: np.ndarray,
     values: np.ndarray,
@@ -280,7 +283,10 @@ class OpCostPPO(RecurrentPPO):
     the minibatches (by default ``min(n_steps, batch_size)``: a minibatch of 64 is then one run of 64
     steps of one env; chunks of 8 spread it over eight). These defaults are the command line's recipe. ``gate``, where set (e.g. a
     ``gates.ForeseenErrorGate``), chooses every pathway in place of the gate head, in training and in
-    ``predict``, and the gate head is not trained; it is not saved with the model.
+    ``predict``, and the gate head is not trained; it is not saved with the model. With
+    ``train_only_gate`` only the gate head and its stream's value head (``value_net``) learn: the
+    encoders, predictor, actor and the actor's value head keep their weights (a fork that judges the
+    gate's choice on its base's actor and predictor, as the reference gates are judged).
     Other arguments are ``RecurrentPPO``'s; pass ``OpCostMetrics()`` to ``learn`` to log the
     ``opcost/`` metrics, as for any SB3 algorithm.
 
@@ -293,7 +299,7 @@ class OpCostPPO(RecurrentPPO):
 
     def __init__(self, policy, env, *args, gate_ent_coef: float = 0.05,
                  prediction_coef: float | None = None, hold_gate: bool = True, sequence_length: int | None = None,
-                 **kwargs):
+                 train_only_gate: bool = False, **kwargs):
         for name, value in (("gate_ent_coef", gate_ent_coef), ("prediction_coef", prediction_coef)):
             if value is not None and (not np.isfinite(value) or value < 0):
                 raise ValueError(f"{name} must be a finite float >= 0, actual value: {value!r}")
@@ -304,6 +310,7 @@ class OpCostPPO(RecurrentPPO):
         self.gate_held = bool(hold_gate)
         self.gate = None
         self.sequence_length = sequence_length
+        self.train_only_gate = bool(train_only_gate)
         super().__init__(policy, env, *args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -321,6 +328,8 @@ class OpCostPPO(RecurrentPPO):
             raise ValueError("prediction_coef must be 0 with update_rule='fused': the fused cell sees the encoding it "
                              "predicts")
         TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size, self.sequence_length)
+        for name, parameter in self.policy.named_parameters():  # frozen parameters get no gradient, so Adam skips them
+            parameter.requires_grad_(not self.train_only_gate or name.startswith(GATE_STREAM_PARAMETERS))
         if self.env is not None:  # a loaded model keeps its saved one
             self.observing_pathway = self._observing_pathway()
         self.rollout_buffer = TwoStreamRolloutBuffer(
