@@ -257,10 +257,10 @@ def frontier_command(
     rate: Optional[list[float]] = typer.Option(None, help="a prediction rate for every gate; repeat for several "
                                                "(default: frontier.DEFAULT_RATES)"),
     gate: Optional[list[str]] = typer.Option(None, help="a reference gate: coin, periodic, foreseen, hindsight-kl, "
-                                             "hindsight-latent, expected-kl, foreseen-expected, lookahead, "
-                                             "lookahead-own or foreseen-lookahead (these five copy the env on every "
-                                             "step, the foreseen ones while fitting); repeat for several (default: "
-                                             "all but those five)"),
+                                             "hindsight-latent, learned-ranked (a fork's own gate head, thresholded), "
+                                             "expected-kl, foreseen-expected, lookahead, lookahead-own or "
+                                             "foreseen-lookahead (these five copy the env on every step, the foreseen "
+                                             "ones while fitting); repeat for several (default: the first five)"),
     learned: list[str] = typer.Option([], help="NAME=DIR,DIR: a line of learned-gate forks, each DIR a setting's "
                                       "evaluated seed runs; repeat for several lines"),
     episodes: int = typer.Option(100, min=1, help="episodes per gate, rate and run"),

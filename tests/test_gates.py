@@ -17,8 +17,8 @@ from opcost_gym.experiment import frontier as frontier_module
 from opcost_gym.experiment.frontier import energy_per_success, gate_frontier, own_rate
 from opcost_gym.sb3 import OpCostPolicy, OpCostPPO
 from opcost_gym.sb3.gates import (CoinGate, ExpectedErrorGate, ForeseenError, ForeseenErrorGate, HindsightGate,
-                                  LookaheadGate, PeriodicGate, RunningThreshold, fit_foreseen_error, play,
-                                  realised_error)
+                                  LookaheadGate, PeriodicGate, RankedGate, RunningThreshold, fit_foreseen_error,
+                                  play, realised_error)
 from tests.envs import TickEnv
 
 ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
@@ -97,6 +97,22 @@ def test_a_deployable_gates_choice_is_the_envs_pathway(gate):
     calls_before = model.policy.encoder_calls
     play(model, env, PeriodicGate(1.0), episodes=1, seed=0)
     assert model.policy.encoder_calls == calls_before + 1  # only the reset observation is encoded
+
+
+def test_a_ranked_gate_predicts_where_its_gate_head_most_wants_to_at_the_rate(monkeypatch):
+    model = tick_model()
+    # a head whose probability of predicting (pathway 1) is the first unit of h_t
+    monkeypatch.setattr(model.policy, "gate_probs", lambda latent, obs: th.cat([1 - latent[:, :1], latent[:, :1]], 1))
+    gate = RankedGate(model.policy, 0.25, predicting_pathway=1, window=100)
+    wants = np.random.default_rng(0).uniform(0.01, 0.99, 500)
+    predicted = np.array([gate.choose_next(model.policy, th.full((1, 8), want), None)[0] for want in wants])[100:]
+    assert 0.2 <= predicted.mean() <= 0.3
+    assert wants[100:][predicted].min() > 0.6 and wants[100:][~predicted].max() < 0.9
+
+
+def test_a_ranked_gate_refuses_a_head_that_reads_more_than_the_state():
+    with pytest.raises(ValueError, match="a ranked gate needs a gate head that reads h_t alone"):
+        RankedGate(tick_model(count_since_observed=4).policy, 0.5, predicting_pathway=1)
 
 
 def test_a_hindsight_gate_observes_every_step_and_picks_the_latent():
@@ -352,9 +368,9 @@ def test_a_foreseen_gate_fork_trains_the_actor_under_the_gate_and_keeps_it(base,
 
 def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it_stopped(base, tmp_path):
     out = tmp_path / "frontier"
-    result = gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl"), episodes=2)
+    result = gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl", "learned-ranked"), episodes=2)
     assert [(row["gate"], row["setting"]) for row in result["rows"]] == [
-        ("as trained", base.parent.name), ("coin", "rate0.5"), ("hindsight-kl", "rate0.5")]
+        ("as trained", base.parent.name), ("coin", "rate0.5"), ("hindsight-kl", "rate0.5"), ("learned-ranked", "rate0.5")]
     cell = RunFolder(out / "coin" / "rate0.5" / base.name)
     report = cell.read_eval()
     assert report["episodes"] == 2 and report["gate"] == "coin" and report["rate"] == 0.5
@@ -367,7 +383,7 @@ def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it
     assert result["rows"][1]["prediction_rate_by_steps"] == report["prediction_rate_by_steps"]
     assert json.loads((out / "frontier.json").read_text())["rows"] == json.loads(json.dumps(result["rows"]))
     mtime = cell.eval_file.stat().st_mtime_ns
-    gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl"), episodes=2)
+    gate_frontier([base], out, rates=(0.5,), gates=("coin", "hindsight-kl", "learned-ranked"), episodes=2)
     assert cell.eval_file.stat().st_mtime_ns == mtime
 
 

@@ -30,8 +30,9 @@ from opcost_gym.experiment.plots import frontier
 from opcost_gym.experiment.run_folder import RunError, RunFolder, write_atomic
 from opcost_gym.experiment.seeds import over_seeds
 from opcost_gym.experiment.training import load_model
+from opcost_gym.pathways import first_predicting
 from opcost_gym.sb3.gates import (DEFAULT_GATES, GATE_NAMES, CoinGate, ExpectedErrorGate, ForeseenErrorGate,
-                                  HindsightGate, LookaheadGate, PeriodicGate, fit_foreseen_error, play)
+                                  HindsightGate, LookaheadGate, PeriodicGate, RankedGate, fit_foreseen_error, play)
 
 __all__ = ["gate_frontier", "energy_per_success", "own_rate", "over_seed_runs", "DEFAULT_RATES"]
 
@@ -99,6 +100,8 @@ def _gate(name: str, rate: float, model, run: RunFolder, cell: RunFolder, seed: 
         return CoinGate(rate)
     if name == "periodic":
         return PeriodicGate(rate)
+    if name == "learned-ranked":
+        return RankedGate(model.policy, rate, first_predicting(played.get_wrapper_attr("pathways")))
     if name.startswith("hindsight-"):
         return HindsightGate(rate, name.removeprefix("hindsight-"))
     if name.startswith("expected-"):

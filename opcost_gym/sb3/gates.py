@@ -4,6 +4,8 @@ Each gate replaces the policy's own gate head and decides, step by step, whether
 state comes from the encoder or the predictor.
 
 * ``CoinGate`` and ``PeriodicGate``: the floor, deciding without looking (deployable).
+* ``RankedGate``: the model's own gate head, its steps ranked by the probability it gives predicting
+  and thresholded at the rate instead of sampled (deployable).
 * ``ForeseenErrorGate``: observes where a regression head on ``(h_t, a_t)`` foresees that the coming
   prediction would change the actor's choice (deployable); ``fit_foreseen_error`` trains the head, on
   the realised error, on the ``ExpectedErrorGate``'s or on the ``LookaheadGate``'s worth.
@@ -34,7 +36,7 @@ from opcost_gym.pathways import first_observing, first_predicting
 from opcost_gym.sb3.policy import OpCostPolicy
 from opcost_gym.wrappers import REWARD_EXT_KEY, FixedBeat, episode_success
 
-__all__ = ["CoinGate", "PeriodicGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate", "LookaheadGate",
+__all__ = ["CoinGate", "PeriodicGate", "RankedGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate", "LookaheadGate",
            "RunningThreshold", "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "FORESEEN_TARGETS",
            "LOOKAHEAD_CONTINUATIONS", "GATE_NAMES", "DEFAULT_GATES"]
 
@@ -42,7 +44,7 @@ HINDSIGHT_SCORES = ("kl", "latent")
 FORESEEN_TARGETS = ("realised", "expected", "lookahead")
 LOOKAHEAD_CONTINUATIONS = ("coin", "own")
 DEFAULT_GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
-GATE_NAMES = (*DEFAULT_GATES, "expected-kl", "foreseen-expected", "lookahead", "lookahead-own", "foreseen-lookahead")  # these copy the env on every step: asked for by name
+GATE_NAMES = (*DEFAULT_GATES, "learned-ranked", "expected-kl", "foreseen-expected", "lookahead", "lookahead-own", "foreseen-lookahead")  # these copy the env on every step: asked for by name
 
 
 def _check_rate(rate: float) -> float:
@@ -120,6 +122,29 @@ class PeriodicGate:
 
     def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> bool:
         return self.beat.predicts()
+
+
+class RankedGate:
+    """Predicts where the model's own gate head gives predicting a probability in the top ``rate`` share
+    of its recent steps (of ``predicting_pathway``, the env's first predicting one): the learned gate's
+    ranking of the steps, held at ``rate`` by a ``RunningThreshold`` rather than sampled. Deployable:
+    the head reads only ``h_t``; a head that also reads ``since_observed`` or a foreseen error is refused."""
+
+    hindsight = False
+
+    def __init__(self, policy: OpCostPolicy, rate: float, predicting_pathway: int, window: int = 1000):
+        if policy.gate_keys or policy.error_net is not None:
+            raise ValueError("a ranked gate needs a gate head that reads h_t alone (no since_observed or foreseen error)")
+        self.predicting_pathway = predicting_pathway
+        self.threshold = RunningThreshold(rate, window)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def choose_next(self, policy: OpCostPolicy, hidden: th.Tensor, action: np.ndarray) -> np.ndarray:
+        with th.inference_mode():
+            probs = policy.gate_probs(hidden, {}).double()
+        return self.threshold.predicts(-th.log(probs[:, self.predicting_pathway]).numpy())
 
 
 class HindsightGate:
