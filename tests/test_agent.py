@@ -812,16 +812,19 @@ def test_constrained_lam_grows_while_the_success_floor_holds_and_never_goes_nega
 def test_a_budget_of_observations_per_episode_counts_each_episodes_observed_steps():
     env = charge_vec_env()
     schedule = constrained(env, max_observations=4.0, lam=0.2, lam_kp=0.5)
-    # 20 steps at 0.6 predicted observe 8 times, 10 steps at 0.8 twice: a mean of 5 against 4
+    # 20 steps at 0.6 predicted observe 8 times, 10 steps at 0.8 twice: a mean of 5 against 4, error 1 / 5
     feed_episodes(schedule, [{"opcost_episode": {"steps": 20, "prediction_rate": 0.6}},
                              {"opcost_episode": {"steps": 10, "prediction_rate": 0.8}}])
-    assert schedule.integral == pytest.approx(0.2 + 0.1 * 0.25) and schedule.lam == pytest.approx(0.225 + 0.5 * 0.25)
+    assert schedule.integral == pytest.approx(0.2 + 0.1 * 0.2) and schedule.lam == pytest.approx(0.22 + 0.5 * 0.2)
     assert schedule.model.logger.values["opcost/constraint"] == 5.0
     # a longer episode of more predicted steps that observes as often does not meet it
     feed_episodes(schedule, [{"opcost_episode": {"steps": 40, "prediction_rate": 0.875}}] * 2)  # 5 observations
-    assert schedule.integral == pytest.approx(0.225 + 0.1 * 0.25)
-    feed_episodes(schedule, [{"opcost_episode": {"steps": 10, "prediction_rate": 1.0}}] * 2)  # none: lam falls, not below 0
-    assert schedule.integral == pytest.approx(0.25 - 0.1 * 1.0) and schedule.lam == 0.0
+    assert schedule.integral == pytest.approx(0.22 + 0.1 * 0.2)
+    feed_episodes(schedule, [{"opcost_episode": {"steps": 10, "prediction_rate": 1.0}}] * 2)  # none: error -1
+    assert schedule.integral == pytest.approx(0.24 - 0.1 * 1.0) and schedule.lam == 0.0  # one-sided: not below 0
+    two_sided = constrained(charge_vec_env(), max_observations=4.0, lam=0.05, lam_kp=0.5, two_sided=True)
+    feed_episodes(two_sided, [{"opcost_episode": {"steps": 10, "prediction_rate": 0.9}}] * 2)  # 1 against 4: -3 / 4
+    assert two_sided.lam == pytest.approx(0.05 - 0.1 * 0.75 - 0.5 * 0.75)
 
 
 def test_constrained_lam_on_a_return_floor_is_scaled_by_the_floor():
@@ -859,8 +862,8 @@ def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
         ({"target_prediction": 0.5, "lam_lr": 0.0}, "lam_lr must be a finite float > 0"),
         ({"target_prediction": 0.5, "lam_kp": -0.1}, "lam_kp must be a finite float >= 0"),
         ({"min_success": 0.9, "ramp_steps": 100}, "ramp_steps raises a target_prediction; it does not apply to min_success"),
-        ({"min_success": 0.9, "two_sided": True}, "two_sided holds a target_prediction from both sides; it does not "
-                                                   "apply to min_success"),
+        ({"min_success": 0.9, "two_sided": True}, "two_sided holds a budget from both sides; it does not apply to "
+                                                   "min_success"),
     ],
 )
 def test_constrained_lam_bad_input(kwargs, message):

@@ -720,8 +720,9 @@ def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
         (("--target-prediction", 1.5), "target_prediction must be a rate in (0, 1), actual value: 1.5"),
         (("--min-success", 0), "min_success must be a rate in (0, 1), actual value: 0"),
         (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp ramps lam or a target_prediction in; it does not apply to min_success"),
-        (("--min-success", 0.9, "--two-sided"), "two_sided holds a target_prediction from both sides: give --target-prediction"),
-        (("--two-sided",), "two_sided holds a target_prediction from both sides: give --target-prediction"),
+        (("--min-success", 0.9, "--two-sided"), "two_sided holds a budget from both sides: give --target-prediction or "
+         "--max-observations"),
+        (("--two-sided",), "two_sided holds a budget from both sides: give --target-prediction or --max-observations"),
         (("--gate-reads-foreseen-error", "--update-rule", "fused"), "gate_reads_foreseen_error needs algo "
          "'opcost-ppo', update_rule 'replace' and the learned gate"),
         (("--gate-reads-foreseen-error", "--algo", "recurrent-ppo"), "gate_reads_foreseen_error needs algo "

@@ -72,8 +72,9 @@ class TrainConfig:
     """Tune ``lam`` by dual ascent, once switched on, until the prediction rate settles here (an
     energy budget in (0, 1): ``lam`` stays 0 where the agent predicts more already)."""
     two_sided: bool = False
-    """With ``target_prediction``: let ``lam`` fall below 0 (observing then earns ``|lam|``) while the
-    agent predicts more than the budget, so an overshooting gate is pulled back to it."""
+    """With ``target_prediction`` or ``max_observations``: let ``lam`` fall below 0 (observing then
+    earns ``|lam|``) while the agent observes less than the budget asks, so an overshooting gate is
+    pulled back to it."""
     min_success: float | None = None
     """Tune ``lam`` by dual ascent to predict as much as a success rate of at least this allows."""
     min_return: float | None = None
@@ -259,8 +260,8 @@ class TrainConfig:
             raise ValueError("a fork trades off from its first step: give --lam > 0, a constraint "
                              "(--target-prediction, --max-observations, --min-success, --min-return), --random-gate or "
                              "--gate foreseen")
-        if self.two_sided and constraints != ["target_prediction"]:
-            raise ValueError("two_sided holds a target_prediction from both sides: give --target-prediction")
+        if self.two_sided and not (constraints and constraints[0] in BUDGETS):
+            raise ValueError("two_sided holds a budget from both sides: give --target-prediction or --max-observations")
         if self.bonus_ramp and constraints and constraints != ["target_prediction"]:
             raise ValueError(f"bonus_ramp ramps lam or a target_prediction in; it does not apply to {constraints[0]}")
         if self.gate_reads_foreseen_error and (self.algo != "opcost-ppo" or self.update_rule != "replace"

@@ -224,15 +224,17 @@ class ConstrainedLam(BonusSchedule):
       prediction rate of the last ``window`` episodes settles at ``p``; where the agent predicts
       more than ``p`` at ``lam = 0`` already, ``lam`` stays at 0 (the budget holds: ``lam`` never
       turns into a reward for observing, which would pay for longer episodes), unless
-      ``two_sided``: then ``lam`` may fall below 0, so that observing earns ``|lam|`` and a gate that
-      overshoots is pulled back to ``p`` (``OpCostPPO``'s actor never sees that reward);
+      ``two_sided`` (for either budget): then ``lam`` may fall below 0, so that observing earns
+      ``|lam|`` and a gate that overshoots is pulled back to the budget (``OpCostPPO``'s actor never
+      sees that reward);
     * ``min_success=s``: ``lam += lam_lr * (success - s)``, so ``lam`` grows while the success rate of
       the last ``window`` episodes holds at ``s`` or above, and shrinks when it falls below;
     * ``min_return=r``, the same on the episode return, scaled by ``max(|r|, 1)``, for envs without
       a success flag;
     * ``max_observations=n`` (an energy budget counted per episode): ``lam += lam_lr * (observed -
-      n) / max(n, 1)``, until the mean observations of the last ``window`` episodes settle at ``n``.
-      Unlike a rate, it is not met by lengthening episodes with predicted steps.
+      n) / max(observed, n)``, until the mean observations of the last ``window`` episodes settle at
+      ``n`` (the error stays within (-1, 1), as a rate's does). Unlike a rate, it is not met by
+      lengthening episodes with predicted steps.
 
     ``lam`` starts at ``lam`` when the schedule switches on, moves once per rollout (once a full window
     of episodes has ended since the switch) and, but for ``two_sided``, never goes below 0.
@@ -281,8 +283,8 @@ class ConstrainedLam(BonusSchedule):
             raise ValueError(f"{self.constraint} must be a rate in (0, 1), actual value: {self.target!r}")
         if self.ramp_steps and self.constraint != "target_prediction":
             raise ValueError(f"ramp_steps raises a target_prediction; it does not apply to {self.constraint}")
-        if two_sided and self.constraint != "target_prediction":
-            raise ValueError(f"two_sided holds a target_prediction from both sides; it does not apply to {self.constraint}")
+        if two_sided and self.constraint not in BUDGETS:
+            raise ValueError(f"two_sided holds a budget from both sides; it does not apply to {self.constraint}")
         if not np.isfinite(lam_lr) or lam_lr <= 0:
             raise ValueError(f"lam_lr must be a finite float > 0, actual value: {lam_lr!r}")
         if not np.isfinite(lam_kp) or lam_kp < 0:
@@ -344,7 +346,7 @@ class ConstrainedLam(BonusSchedule):
         if self.constraint == "target_prediction":
             error = target - measured
         elif self.constraint == "max_observations":
-            error = (measured - target) / max(target, 1.0)
+            error = (measured - target) / max(measured, target)
         else:
             error = (measured - self.target) / max(abs(self.target), 1.0)
         floor = -np.inf if self.two_sided else 0.0
