@@ -809,24 +809,6 @@ def test_constrained_lam_grows_while_the_success_floor_holds_and_never_goes_nega
         feed_episodes(schedule, [{"episode": {"r": 1.0, "l": 3}}])
 
 
-def test_a_budget_of_observations_per_episode_counts_each_episodes_observed_steps():
-    env = charge_vec_env()
-    schedule = constrained(env, max_observations=4.0, lam=0.2, lam_kp=0.5)
-    # 20 steps at 0.6 predicted observe 8 times, 10 steps at 0.8 twice: a mean of 5 against 4, error 1 / 5
-    feed_episodes(schedule, [{"opcost_episode": {"steps": 20, "prediction_rate": 0.6}},
-                             {"opcost_episode": {"steps": 10, "prediction_rate": 0.8}}])
-    assert schedule.integral == pytest.approx(0.2 + 0.1 * 0.2) and schedule.lam == pytest.approx(0.22 + 0.5 * 0.2)
-    assert schedule.model.logger.values["opcost/constraint"] == 5.0
-    # a longer episode of more predicted steps that observes as often does not meet it
-    feed_episodes(schedule, [{"opcost_episode": {"steps": 40, "prediction_rate": 0.875}}] * 2)  # 5 observations
-    assert schedule.integral == pytest.approx(0.22 + 0.1 * 0.2)
-    feed_episodes(schedule, [{"opcost_episode": {"steps": 10, "prediction_rate": 1.0}}] * 2)  # none: error -1
-    assert schedule.integral == pytest.approx(0.24 - 0.1 * 1.0) and schedule.lam == 0.0  # one-sided: not below 0
-    two_sided = constrained(charge_vec_env(), max_observations=4.0, lam=0.05, lam_kp=0.5, two_sided=True)
-    feed_episodes(two_sided, [{"opcost_episode": {"steps": 10, "prediction_rate": 0.9}}] * 2)  # 1 against 4: -3 / 4
-    assert two_sided.lam == pytest.approx(0.05 - 0.1 * 0.75 - 0.5 * 0.75)
-
-
 def test_constrained_lam_on_a_return_floor_is_scaled_by_the_floor():
     schedule = constrained(charge_vec_env(), min_return=-20.0, lam_kp=0.0)
     feed_episodes(schedule, [{"episode": {"r": -10.0, "l": 5}}, {"episode": {"r": -14.0, "l": 5}}])
@@ -851,19 +833,16 @@ def test_constrained_lam_waits_for_the_task_to_be_solved_and_keeps_its_state():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({}, r"give exactly one of \('target_prediction', 'min_success', 'min_return', 'max_observations'\), actual: none"),
+        ({}, r"give exactly one of \('target_prediction', 'min_success', 'min_return'\), actual: none"),
         ({"target_prediction": 0.5, "min_success": 0.9}, r"actual: \['min_success', 'target_prediction'\]"),
         ({"target_prediction": 1.0}, r"target_prediction must be a rate in \(0, 1\), actual value: 1.0"),
         ({"min_success": 0.0}, r"min_success must be a rate in \(0, 1\)"),
         ({"min_return": float("nan")}, "min_return must be a finite float, actual value: nan"),
-        ({"max_observations": 0.0}, r"max_observations must be a finite float > 0, actual value: 0.0"),
-        ({"max_observations": float("inf")}, r"max_observations must be a finite float > 0, actual value: inf"),
-        ({"max_observations": 4.0, "ramp_steps": 100}, "ramp_steps raises a target_prediction; it does not apply"),
         ({"target_prediction": 0.5, "lam_lr": 0.0}, "lam_lr must be a finite float > 0"),
         ({"target_prediction": 0.5, "lam_kp": -0.1}, "lam_kp must be a finite float >= 0"),
         ({"min_success": 0.9, "ramp_steps": 100}, "ramp_steps raises a target_prediction; it does not apply to min_success"),
-        ({"min_success": 0.9, "two_sided": True}, "two_sided holds a budget from both sides; it does not apply to "
-                                                   "min_success"),
+        ({"min_success": 0.9, "two_sided": True}, "two_sided holds a target_prediction from both sides; it does not "
+                                                   "apply to min_success"),
     ],
 )
 def test_constrained_lam_bad_input(kwargs, message):
@@ -881,9 +860,8 @@ def test_constrained_lam_refuses_the_paper_bonus_and_a_budget_under_the_penalty(
 
     with pytest.raises(ValueError, match=r"^ConstrainedLam needs cost_form 'charge' or 'penalty': under the paper's 'bonus'"):
         started("bonus", target_prediction=0.5)
-    for budget in ({"target_prediction": 0.5}, {"max_observations": 4.0}):
-        with pytest.raises(ValueError, match=r"^cost_form 'penalty' runs away under a budget \(every step pays"):
-            started("penalty", **budget)
+    with pytest.raises(ValueError, match=r"^cost_form 'penalty' runs away under target_prediction \(every step pays"):
+        started("penalty", target_prediction=0.5)
     assert started("penalty", min_success=0.9).constraint == "min_success"  # a floor may take the penalty
 
 

@@ -711,18 +711,12 @@ def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (("--target-prediction", 0.5, "--min-success", 0.9), "set at most one of ('target_prediction', 'min_success', "
-         "'min_return', 'max_observations')"),
-        (("--max-observations", 0), "max_observations must be a finite number > 0, actual value: 0"),
-        (("--max-observations", 4, "--cost-form", "penalty"), "cost_form 'penalty' runs away under a budget"),
-        (("--max-observations", 4, "--bonus-ramp", 100), "bonus_ramp ramps lam or a target_prediction in; it does not "
-         "apply to max_observations"),
+        (("--target-prediction", 0.5, "--min-success", 0.9), "set at most one of ('target_prediction', 'min_success', 'min_return')"),
         (("--target-prediction", 1.5), "target_prediction must be a rate in (0, 1), actual value: 1.5"),
         (("--min-success", 0), "min_success must be a rate in (0, 1), actual value: 0"),
         (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp ramps lam or a target_prediction in; it does not apply to min_success"),
-        (("--min-success", 0.9, "--two-sided"), "two_sided holds a budget from both sides: give --target-prediction or "
-         "--max-observations"),
-        (("--two-sided",), "two_sided holds a budget from both sides: give --target-prediction or --max-observations"),
+        (("--min-success", 0.9, "--two-sided"), "two_sided holds a target_prediction from both sides: give --target-prediction"),
+        (("--two-sided",), "two_sided holds a target_prediction from both sides: give --target-prediction"),
         (("--gate-reads-foreseen-error", "--update-rule", "fused"), "gate_reads_foreseen_error needs algo "
          "'opcost-ppo', update_rule 'replace' and the learned gate"),
         (("--gate-reads-foreseen-error", "--algo", "recurrent-ppo"), "gate_reads_foreseen_error needs algo "
@@ -736,18 +730,17 @@ def test_constrained_mode_bad_input(args, message):
     assert result.exit_code == 2 and message in result.output
 
 
-@pytest.mark.parametrize("budget, target", [("--target-prediction", 0.9), ("--max-observations", 1)])
-def test_a_budget_run_logs_lam_and_its_constraint(budget, target, tmp_path):
+def test_target_prediction_run_logs_lam_and_its_constraint(tmp_path):
     run = tmp_path / "budget"
-    result = invoke("train", ENV, "--steps", 96, *TINY, "--cost-form", "charge", budget, target,
+    result = invoke("train", ENV, "--steps", 96, *TINY, "--cost-form", "charge", "--target-prediction", 0.9,
                     "--lam-lr", 0.5, "--bonus-window", 2, "--out", run)
     assert result.exit_code == 0, result.output
     with open(run / "progress.csv") as f:
         rows = list(csv.DictReader(f))
     lams = [float(row["opcost/lam"]) for row in rows]
     constrained = [row for row in rows if row.get("opcost/constraint")]
-    assert lams[-1] > 0 and constrained  # lam rose from 0: the untrained agent predicts less, observes more
-    assert all(float(row["opcost/constraint_target"]) == target for row in constrained)
+    assert lams[-1] > 0 and constrained  # lam rose from 0 towards predicting 0.9 of the steps
+    assert all(float(row["opcost/constraint_target"]) == 0.9 for row in constrained)
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,7 @@ import gymnasium as gym
 import opcost_gym
 from opcost_gym.envs.family import FAMILY_PACKAGES, importable_id, spec_of
 from opcost_gym.pathways import COST_FORMS
-from opcost_gym.sb3.callbacks import BONUS_METRICS, BUDGETS, CONSTRAINTS, PENALTY_UNDER_A_BUDGET
+from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS, PENALTY_UNDER_A_BUDGET
 from opcost_gym.sb3.policy import UPDATE_RULES
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer
 from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, PIXEL_DTYPES
@@ -72,16 +72,12 @@ class TrainConfig:
     """Tune ``lam`` by dual ascent, once switched on, until the prediction rate settles here (an
     energy budget in (0, 1): ``lam`` stays 0 where the agent predicts more already)."""
     two_sided: bool = False
-    """With ``target_prediction`` or ``max_observations``: let ``lam`` fall below 0 (observing then
-    earns ``|lam|``) while the agent observes less than the budget asks, so an overshooting gate is
-    pulled back to it."""
+    """With ``target_prediction``: let ``lam`` fall below 0 (observing then earns ``|lam|``) while the
+    agent predicts more than the budget, so an overshooting gate is pulled back to it."""
     min_success: float | None = None
     """Tune ``lam`` by dual ascent to predict as much as a success rate of at least this allows."""
     min_return: float | None = None
     """As ``min_success``, on the episode return, for envs without a success flag."""
-    max_observations: float | None = None
-    """Tune ``lam`` by dual ascent until the mean observations per episode settle here (an energy
-    budget per episode, which lengthening episodes with predicted steps does not meet)."""
     lam_lr: float = 0.05
     """Step size of the dual ascent on ``lam``, per rollout (the integral gain)."""
     lam_kp: float = 0.5
@@ -188,7 +184,7 @@ class TrainConfig:
         if tunes_lam and self.cost_form == "bonus":
             raise ValueError("cost_form 'bonus' runs away under a constraint (a living bonus pays a predicting gate "
                              "for longer episodes); use 'charge' (the default there), or 'penalty' under a floor")
-        if tunes_lam and any(getattr(self, name) is not None for name in BUDGETS) and self.cost_form == "penalty":
+        if tunes_lam and self.target_prediction is not None and self.cost_form == "penalty":
             raise ValueError(PENALTY_UNDER_A_BUDGET)
         for name in ("steps", "n_envs", "n_steps", "batch_size", "n_epochs", "k", "hidden_size", "checkpoint_every",
                      "bonus_window", "prediction_horizon"):
@@ -245,10 +241,6 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a rate in (0, 1), actual value: {value!r}")
         if self.min_return is not None and not (isinstance(self.min_return, (int, float)) and math.isfinite(self.min_return)):
             raise ValueError(f"min_return must be a finite number, actual value: {self.min_return!r}")
-        if self.max_observations is not None and not (isinstance(self.max_observations, (int, float))
-                                                      and math.isfinite(self.max_observations)
-                                                      and self.max_observations > 0):
-            raise ValueError(f"max_observations must be a finite number > 0, actual value: {self.max_observations!r}")
         if not isinstance(self.lam_lr, (int, float)) or not math.isfinite(self.lam_lr) or self.lam_lr <= 0:
             raise ValueError(f"lam_lr must be a finite number > 0, actual value: {self.lam_lr!r}")
         if not isinstance(self.lam_kp, (int, float)) or not math.isfinite(self.lam_kp) or self.lam_kp < 0:
@@ -258,10 +250,9 @@ class TrainConfig:
         if (self.fork_from is not None and self.lam == 0 and not constraints and self.gate == "learned"
                 and self.random_gate is None and self.random_pathways is None):
             raise ValueError("a fork trades off from its first step: give --lam > 0, a constraint "
-                             "(--target-prediction, --max-observations, --min-success, --min-return), --random-gate or "
-                             "--gate foreseen")
-        if self.two_sided and not (constraints and constraints[0] in BUDGETS):
-            raise ValueError("two_sided holds a budget from both sides: give --target-prediction or --max-observations")
+                             "(--target-prediction, --min-success, --min-return), --random-gate or --gate foreseen")
+        if self.two_sided and constraints != ["target_prediction"]:
+            raise ValueError("two_sided holds a target_prediction from both sides: give --target-prediction")
         if self.bonus_ramp and constraints and constraints != ["target_prediction"]:
             raise ValueError(f"bonus_ramp ramps lam or a target_prediction in; it does not apply to {constraints[0]}")
         if self.gate_reads_foreseen_error and (self.algo != "opcost-ppo" or self.update_rule != "replace"

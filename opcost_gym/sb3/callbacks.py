@@ -2,8 +2,8 @@
 
 * ``OpCostMetrics``: logs prediction rate, ``lam``, energy per episode and encoder calls per step.
 * ``BonusSchedule``: keeps ``lam = 0`` until the agent solves the task, then switches it on.
-* ``ConstrainedLam``: the same wait, then ``lam`` tuned by dual ascent to a target prediction rate,
-  a budget of observations per episode, or a floor on success or return.
+* ``ConstrainedLam``: the same wait, then ``lam`` tuned by dual ascent to a target prediction rate
+  or a floor on success or return.
 * ``StopWhenSolved``: ends ``learn()`` once the agent solves the task (a curriculum stage's end).
 """
 
@@ -210,10 +210,10 @@ class BonusSchedule(BaseCallback):
         self.outcomes.extend(state.get("outcomes", []))
 
 
-CONSTRAINTS = ("target_prediction", "min_success", "min_return", "max_observations")
-BUDGETS = ("target_prediction", "max_observations")  # the constraints that cost_form 'penalty' runs away under
-PENALTY_UNDER_A_BUDGET = ("cost_form 'penalty' runs away under a budget (every step pays, so a gate that observes "
-                          "ends episodes sooner and lam climbs while the budget holds); use 'charge'")
+CONSTRAINTS = ("target_prediction", "min_success", "min_return")
+PENALTY_UNDER_A_BUDGET = ("cost_form 'penalty' runs away under target_prediction (every step pays, so a gate that "
+                          "observes ends episodes sooner and lam climbs while the rate stays below the target); "
+                          "use 'charge'")
 
 
 class ConstrainedLam(BonusSchedule):
@@ -224,17 +224,12 @@ class ConstrainedLam(BonusSchedule):
       prediction rate of the last ``window`` episodes settles at ``p``; where the agent predicts
       more than ``p`` at ``lam = 0`` already, ``lam`` stays at 0 (the budget holds: ``lam`` never
       turns into a reward for observing, which would pay for longer episodes), unless
-      ``two_sided`` (for either budget): then ``lam`` may fall below 0, so that observing earns
-      ``|lam|`` and a gate that overshoots is pulled back to the budget (``OpCostPPO``'s actor never
-      sees that reward);
+      ``two_sided``: then ``lam`` may fall below 0, so that observing earns ``|lam|`` and a gate that
+      overshoots is pulled back to ``p`` (``OpCostPPO``'s actor never sees that reward);
     * ``min_success=s``: ``lam += lam_lr * (success - s)``, so ``lam`` grows while the success rate of
       the last ``window`` episodes holds at ``s`` or above, and shrinks when it falls below;
     * ``min_return=r``, the same on the episode return, scaled by ``max(|r|, 1)``, for envs without
-      a success flag;
-    * ``max_observations=n`` (an energy budget counted per episode): ``lam += lam_lr * (observed -
-      n) / max(observed, n)``, until the mean observations of the last ``window`` episodes settle at
-      ``n`` (the error stays within (-1, 1), as a rate's does). Unlike a rate, it is not met by
-      lengthening episodes with predicted steps.
+      a success flag.
 
     ``lam`` starts at ``lam`` when the schedule switches on, moves once per rollout (once a full window
     of episodes has ended since the switch) and, but for ``two_sided``, never goes below 0.
@@ -247,7 +242,7 @@ class ConstrainedLam(BonusSchedule):
     dearer (``charge``, or ``penalty`` under a floor): under the paper's ``bonus``, a living bonus, a
     gate that predicts pays for longer episodes and the rate runs away, so training refuses it; under
     ``penalty`` every step pays, a gate that observes ends episodes sooner, and a budget's ``lam``
-    climbs while the rate stays below the target, so a budget refuses it too. Logged: ``opcost/constraint`` (the measured rate, observations, success or return) and
+    climbs while the rate stays below the target, so a budget refuses it too. Logged: ``opcost/constraint`` (the measured rate, success or return) and
     ``opcost/constraint_target``.
     """
 
@@ -257,7 +252,6 @@ class ConstrainedLam(BonusSchedule):
         target_prediction: float | None = None,
         min_success: float | None = None,
         min_return: float | None = None,
-        max_observations: float | None = None,
         lam_lr: float = 0.05,
         lam_kp: float = 0.5,
         lam: float = 0.0,
@@ -270,21 +264,19 @@ class ConstrainedLam(BonusSchedule):
     ):
         super().__init__(lam, after_success=after_success, window=window, ramp_steps=ramp_steps, metric=metric,
                          verbose=verbose)
-        given = {name: value for name, value in
-                 zip(CONSTRAINTS, (target_prediction, min_success, min_return, max_observations)) if value is not None}
+        given = {name: value for name, value in zip(CONSTRAINTS, (target_prediction, min_success, min_return))
+                 if value is not None}
         if len(given) != 1:
             raise ValueError(f"give exactly one of {CONSTRAINTS}, actual: {sorted(given) or 'none'}")
         (self.constraint, self.target), = given.items()
         if self.constraint == "min_return" and not np.isfinite(self.target):
             raise ValueError(f"min_return must be a finite float, actual value: {self.target!r}")
-        if self.constraint == "max_observations" and not (np.isfinite(self.target) and self.target > 0):
-            raise ValueError(f"max_observations must be a finite float > 0, actual value: {self.target!r}")
-        if self.constraint in ("target_prediction", "min_success") and not 0 < self.target < 1:
+        if self.constraint != "min_return" and not 0 < self.target < 1:
             raise ValueError(f"{self.constraint} must be a rate in (0, 1), actual value: {self.target!r}")
         if self.ramp_steps and self.constraint != "target_prediction":
             raise ValueError(f"ramp_steps raises a target_prediction; it does not apply to {self.constraint}")
-        if two_sided and self.constraint not in BUDGETS:
-            raise ValueError(f"two_sided holds a budget from both sides; it does not apply to {self.constraint}")
+        if two_sided and self.constraint != "target_prediction":
+            raise ValueError(f"two_sided holds a target_prediction from both sides; it does not apply to {self.constraint}")
         if not np.isfinite(lam_lr) or lam_lr <= 0:
             raise ValueError(f"lam_lr must be a finite float > 0, actual value: {lam_lr!r}")
         if not np.isfinite(lam_kp) or lam_kp < 0:
@@ -312,7 +304,7 @@ class ConstrainedLam(BonusSchedule):
         if "bonus" in forms:
             raise ValueError("ConstrainedLam needs cost_form 'charge' or 'penalty': under the paper's 'bonus' (a "
                              "living bonus) a predicting gate is paid for longer episodes and the rate runs away")
-        if "penalty" in forms and self.constraint in BUDGETS:
+        if "penalty" in forms and self.constraint == "target_prediction":
             raise ValueError(PENALTY_UNDER_A_BUDGET)
         super()._on_training_start()
 
@@ -328,9 +320,6 @@ class ConstrainedLam(BonusSchedule):
     def _measure(self, info: dict[str, Any]) -> float:
         if self.constraint == "target_prediction":
             return float(info[EPISODE_KEY]["prediction_rate"])
-        if self.constraint == "max_observations":
-            episode = info[EPISODE_KEY]
-            return float(round(episode["steps"] * (1 - episode["prediction_rate"])))
         if self.constraint == "min_success":
             if "is_success" not in info:
                 raise ValueError("min_success needs an env that reports info['is_success']; give min_return instead")
@@ -345,8 +334,6 @@ class ConstrainedLam(BonusSchedule):
         target = self.current_target()
         if self.constraint == "target_prediction":
             error = target - measured
-        elif self.constraint == "max_observations":
-            error = (measured - target) / max(measured, target)
         else:
             error = (measured - self.target) / max(abs(self.target), 1.0)
         floor = -np.inf if self.two_sided else 0.0
