@@ -358,7 +358,7 @@ def test_curriculum_stages_override_the_env_kwargs():
         (("train", ENV, "--target-prediction", 0.5, "--cost-form", "bonus", "--out", "no/run"),
          "cost_form 'bonus' runs away under a constraint"),
         (("train", ENV, "--target-prediction", 0.5, "--cost-form", "penalty", "--out", "no/run"),
-         "cost_form 'penalty' runs away under a budget"),
+         "cost_form 'penalty' runs away under target_prediction"),
         (("train", ENV, "--from", "no/such/run", "--out", "no/run"), "a fork trades off from its first step"),
         (("sweep", ENV, "--lam", -1, "--out", "no/sweep"), "lam must be a finite number >= 0, actual value: -1.0"),
         (("plot", "no/such/run", "no/other/run"), "--out is needed for several runs"),
@@ -892,7 +892,7 @@ def test_use_threads_takes_half_the_free_cores_or_the_count_given(monkeypatch):
 BAD_VALUES = {
     "algo": "ppo", "steps": -5, "n_envs": 0, "lam": "nan", "bonus_after": 1.5, "bonus_metric": "kills",
     "bonus_window": 0, "bonus_ramp": -1, "target_prediction": 1.0, "min_success": 0.0, "min_return": "inf",
-    "max_observations": 0, "lam_lr": 0, "lam_kp": -1, "k": 0, "cost_form": "free", "env_kwargs": "[]", "n_steps": 0, "batch_size": 0,
+    "lam_lr": 0, "lam_kp": -1, "k": 0, "cost_form": "free", "env_kwargs": "[]", "n_steps": 0, "batch_size": 0,
     "n_epochs": 0, "learning_rate": -1, "gamma": 0, "ent_coef": -0.1, "gate_ent_coef": "nan", "prediction_coef": -1,
     "prediction_horizon": 0, "gate_start_observe": 1.0, "hidden_size": 0, "pixel_channels": "[1, 2]",
     "pixel_dtype": "int8", "update_rule": "sum", "checkpoint_every": 0, "sequence_length": 5, "random_gate": 2, "random_pathways": "[1, 1]", "curriculum": "{}",
