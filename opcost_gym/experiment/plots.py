@@ -190,7 +190,8 @@ def frontier(methods: dict[str, list[list[Path]]], path: Path, metric: str = "su
     prediction rate (x) and mean ``metric`` (y) over seeds, with 95% bootstrap intervals over seeds on
     both axes, and a line per method through its settings."""
     points = frontier_points(methods, metric)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    crowded = len(points) > 6  # then the legend goes beside the axes, off the lines
+    fig, ax = plt.subplots(figsize=(10, 4.5) if crowded else (7, 4.5))
     colours = plt.get_cmap("tab20").colors  # a colour and a marker of its own for each of up to 20 lines
     for index, (name, method_points) in enumerate(points.items()):
         x = [p["mean"] for p, _ in method_points]
@@ -202,7 +203,7 @@ def frontier(methods: dict[str, list[list[Path]]], path: Path, metric: str = "su
     ax.set_xlabel("prediction rate (mean over seeds, 95% interval)")
     ax.set_ylabel(f"{metric.replace('_', ' ')} (mean over seeds, 95% interval)")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, **({"loc": "center left", "bbox_to_anchor": (1.01, 0.5)} if crowded else {}))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return save_figure(fig, path)
