@@ -897,6 +897,7 @@ BAD_VALUES = {
     "prediction_horizon": 0, "gate_start_observe": 1.0, "hidden_size": 0, "pixel_channels": "[1, 2]",
     "pixel_dtype": "int8", "update_rule": "sum", "checkpoint_every": 0, "sequence_length": 5, "random_gate": 2, "random_pathways": "[1, 1]", "curriculum": "{}",
     "curriculum_after": 2, "fork_from": "no/such/run", "gate": "oracle",
+    "foreseen_target": "oracle",
 }
 # the last four are refused only beside other options (above)
 ANY_VALUE = {"env_id", "seed", "subprocess_envs", "asynchronous", "hold_gate", "detach_critics", "anneal_lr", "two_sided",

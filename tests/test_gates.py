@@ -329,6 +329,9 @@ def test_the_cost_form_defaults_to_the_charge_under_a_constraint_and_refuses_the
     (dict(gate="foreseen", fork_from="base"), "^gate 'foreseen' needs algo 'opcost-ppo', a base to fork"),
     (dict(gate="foreseen", fork_from="base", target_prediction=0.5, asynchronous=True),
      "^gate 'foreseen' needs synchronous pathways and no random_gate or random_pathways$"),
+    (dict(gate="foreseen", fork_from="base", target_prediction=0.5, foreseen_target="hindsight"),
+     r"^foreseen_target must be one of \('realised', 'expected', 'lookahead'\), actual value: 'hindsight'$"),
+    (dict(foreseen_target="lookahead"), "^foreseen_target is what gate 'foreseen' is fitted on: give --gate foreseen$"),
 ])
 def test_a_foreseen_gate_config_needs_a_base_and_a_rate(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -364,6 +367,22 @@ def test_a_foreseen_gate_fork_trains_the_actor_under_the_gate_and_keeps_it(base,
     assert isinstance(loaded.gate, ForeseenErrorGate) and loaded.gate.threshold.rate == 0.5
     report = evaluate(fork, episodes=3)
     assert 0 < report["prediction_rate"]["mean"] < 1
+
+
+def test_a_foreseen_gate_fork_fits_its_head_on_the_target_it_is_given(base, tmp_path, monkeypatch):
+    import opcost_gym.experiment.training as training
+
+    targets = []
+
+    def recording(*args, target, **kwargs):  # the realised error stands in: the lookahead fit is slow
+        targets.append(target)
+        return fit_foreseen_error(*args, target="realised", **kwargs)
+
+    monkeypatch.setattr(training, "fit_foreseen_error", recording)
+    config = TrainConfig(ENV, steps=32, fork_from=str(base), bonus_after=0.0, gate="foreseen", target_prediction=0.5,
+                         foreseen_target="lookahead", **TINY)
+    train(config, tmp_path / "fork", progress_bar=False)
+    assert targets == ["lookahead", "lookahead"]  # before the fork, and on the trained model after it
 
 
 def test_the_frontier_plays_each_gate_and_rate_on_each_run_and_picks_up_where_it_stopped(base, tmp_path):

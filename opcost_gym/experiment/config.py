@@ -25,6 +25,7 @@ import opcost_gym
 from opcost_gym.envs.family import FAMILY_PACKAGES, importable_id, spec_of
 from opcost_gym.pathways import COST_FORMS
 from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS, PENALTY_UNDER_A_BUDGET
+from opcost_gym.sb3.gates import FORESEEN_TARGETS
 from opcost_gym.sb3.policy import UPDATE_RULES
 from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer
 from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, PIXEL_DTYPES
@@ -166,6 +167,10 @@ class TrainConfig:
     a fork whose pathways a ``ForeseenErrorGate`` chooses at ``target_prediction`` (fitted on the base
     before the fork and on the trained model after it), so the actor learns on predicted latents and
     the rate holds by construction."""
+    foreseen_target: str = "realised"
+    """With gate ``foreseen``: what its head is fitted on (``fit_foreseen_error``'s ``target``):
+    ``realised`` (each step's realised error), ``expected`` (its mean over draws from copies of the
+    env) or ``lookahead`` (the return that observing it is worth over the next steps)."""
     train_only_gate: bool = False
     """A fork in which only the learned gate trains (its head and the gate stream's value head): the
     encoders, predictor and actor keep the base's weights, so the gate's choice is judged on the very
@@ -261,6 +266,10 @@ class TrainConfig:
                              "learned gate (its head trains under OpCostPPO's loss)")
         if self.gate not in GATES:
             raise ValueError(f"gate must be one of {GATES}, actual value: {self.gate!r}")
+        if self.foreseen_target not in FORESEEN_TARGETS:
+            raise ValueError(f"foreseen_target must be one of {FORESEEN_TARGETS}, actual value: {self.foreseen_target!r}")
+        if self.foreseen_target != "realised" and self.gate != "foreseen":
+            raise ValueError("foreseen_target is what gate 'foreseen' is fitted on: give --gate foreseen")
         if self.gate == "foreseen":
             if self.algo != "opcost-ppo" or self.fork_from is None or self.target_prediction is None:
                 raise ValueError("gate 'foreseen' needs algo 'opcost-ppo', a base to fork (--from) and "

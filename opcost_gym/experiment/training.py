@@ -112,7 +112,7 @@ def _fit_gate(run: RunFolder, config: TrainConfig, model) -> None:
     """Fits a ``ForeseenErrorGate`` for ``model`` at the config's rate, lets it choose the model's
     pathways and saves it in the run folder."""
     env = make_env(config)
-    head = fit_foreseen_error(model, env, config.target_prediction, seed=config.seed)
+    head = fit_foreseen_error(model, env, config.target_prediction, seed=config.seed, target=config.foreseen_target)
     gate = ForeseenErrorGate(head, config.target_prediction)
     model.set_gate(gate, first_predicting(env.get_wrapper_attr("pathways")))
     env.close()
