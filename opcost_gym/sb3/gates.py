@@ -36,15 +36,17 @@ from opcost_gym.pathways import first_observing, first_predicting
 from opcost_gym.sb3.policy import OpCostPolicy
 from opcost_gym.wrappers import REWARD_EXT_KEY, FixedBeat, episode_success
 
-__all__ = ["CoinGate", "PeriodicGate", "RankedGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate", "LookaheadGate",
-           "RunningThreshold", "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "FORESEEN_TARGETS",
+__all__ = ["CoinGate", "PeriodicGate", "RankedGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate",
+           "LookaheadGate", "RunningThreshold", "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "FORESEEN_TARGETS",
            "LOOKAHEAD_CONTINUATIONS", "GATE_NAMES", "DEFAULT_GATES"]
 
 HINDSIGHT_SCORES = ("kl", "latent")
 FORESEEN_TARGETS = ("realised", "expected", "lookahead")
 LOOKAHEAD_CONTINUATIONS = ("coin", "own")
 DEFAULT_GATES = ("coin", "periodic", "foreseen", "hindsight-kl", "hindsight-latent")
-GATE_NAMES = (*DEFAULT_GATES, "learned-ranked", "expected-kl", "foreseen-expected", "lookahead", "lookahead-own", "foreseen-lookahead")  # these copy the env on every step: asked for by name
+# asked for by name: a fork's own head thresholded, then the gates that copy the env on every step
+GATE_NAMES = (*DEFAULT_GATES, "learned-ranked", "expected-kl", "foreseen-expected", "lookahead", "lookahead-own",
+              "foreseen-lookahead")
 
 
 def _check_rate(rate: float) -> float:
