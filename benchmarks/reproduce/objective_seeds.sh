@@ -75,6 +75,7 @@ declare -A FORMS=(
   [gateonly_target0.75_150k_anneal]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 150000 --anneal-lr --train-only-gate"
   [gateonly_target0.5_450k_anneal]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 450000 --anneal-lr --train-only-gate"
   [gateonly_target0.75_450k_anneal]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 450000 --anneal-lr --train-only-gate"
+  [gateonly_target0.7_300k_anneal]="--cost-form charge --target-prediction 0.7 --lam-kp 0.5 --steps 300000 --anneal-lr --train-only-gate"
   [gateonly_target0.75_450k_anneal_since8]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 450000 --anneal-lr --train-only-gate --env-kwargs {\"count_since_observed\":8}"
   [foreseen_lookahead_target0.75_150k_anneal]="--gate foreseen --foreseen-target lookahead --target-prediction 0.75 --steps 150000 --anneal-lr"
   [foreseen_target0.5]="--gate foreseen --target-prediction 0.5"
