@@ -328,8 +328,9 @@ class OpCostPPO(RecurrentPPO):
             raise ValueError("prediction_coef must be 0 with update_rule='fused': the fused cell sees the encoding it "
                              "predicts")
         TwoStreamRolloutBuffer.sequence_length(self.n_steps, self.batch_size, self.sequence_length)
-        for name, parameter in self.policy.named_parameters():  # frozen parameters get no gradient, so Adam skips them
-            parameter.requires_grad_(not self.train_only_gate or name.startswith(GATE_STREAM_PARAMETERS))
+        if self.train_only_gate:  # frozen parameters get no gradient, so Adam skips them
+            for name, parameter in self.policy.named_parameters():
+                parameter.requires_grad_(name.startswith(GATE_STREAM_PARAMETERS))
         if self.env is not None:  # a loaded model keeps its saved one
             self.observing_pathway = self._observing_pathway()
         self.rollout_buffer = TwoStreamRolloutBuffer(
