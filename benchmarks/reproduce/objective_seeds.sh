@@ -10,7 +10,8 @@
 # EXTRA adds flags to every fork (e.g. the base's recipe: "--no-hold-gate --prediction-coef 0"),
 # EPISODES sets the evaluation episodes (100), and BASE_NAME the base runs' names before the seed
 # ("lam0_seed"; "seed" forks the coin-trained forks of random_gate_seeds.sh); PARALLEL runs that
-# many at a time (2).
+# many at a time (2); SEED_OFFSET seeds each fork with its base's seed plus that (0), for a second
+# draw of the same forks.
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 BASES=${BASES:-benchmarks/results/dynamic_obstacles_seeds/base_held_predloss}
@@ -22,6 +23,7 @@ EXTRA=${EXTRA:-}
 EPISODES=${EPISODES:-100}
 BASE_NAME=${BASE_NAME:-lam0_seed}
 PARALLEL=${PARALLEL:-2}
+SEED_OFFSET=${SEED_OFFSET:-0}
 declare -A FORMS=(
   [bonus_lam0.005]="--cost-form bonus --lam 0.005"
   [bonus_lam0.01]="--cost-form bonus --lam 0.01"
@@ -96,11 +98,11 @@ run_one() {
   local name=$1 seed=$2 run="$OUT/$1/seed$2"
   [ -f "$run/eval.json" ] && return 0
   rm -rf "$run"
-  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/$BASE_NAME$seed" --seed "$seed" --steps "$STEPS" \
+  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/$BASE_NAME$seed" --seed "$((seed + SEED_OFFSET))" --steps "$STEPS" \
     --n-envs 16 ${FORMS[$name]} $EXTRA --out "$run" > /dev/null 2> "/tmp/fork_${name}_$seed.err" || { tail -1 "/tmp/fork_${name}_$seed.err"; return 0; }
   .venv/bin/opcost eval "$run" --episodes "$EPISODES"
 }
 export -f run_one
-export OUT BASES BASE_NAME ENV_ID STEPS EXTRA EPISODES
+export OUT BASES BASE_NAME ENV_ID STEPS EXTRA EPISODES SEED_OFFSET
 export FORMS_DUMP="$(declare -p FORMS)"
 jobs_list | xargs -P "$PARALLEL" -L 1 bash -c 'eval "$FORMS_DUMP"; run_one $0 $1'
