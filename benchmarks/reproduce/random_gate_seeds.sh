@@ -8,7 +8,7 @@
 # pick another env, and EXTRA, EPISODES, BASE_NAME and PARALLEL add flags, set the evaluation
 # episodes, the base runs' names before the seed and the runs at a time, as for objective_seeds.sh.
 # PERIODIC=1 trains the periodic reference instead (--random-gate-periodic: a fixed beat at that
-# rate), into periodic_gate_target<T>.
+# rate), into periodic_gate_target<T>. SEED_OFFSET seeds each fork as objective_seeds.sh does.
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 ENV_ID=${ENV_ID:-OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0}
@@ -22,6 +22,7 @@ EPISODES=${EPISODES:-100}
 BASE_NAME=${BASE_NAME:-lam0_seed}
 PARALLEL=${PARALLEL:-2}
 PERIODIC=${PERIODIC:-}
+SEED_OFFSET=${SEED_OFFSET:-0}
 NAME=random_gate
 [ -n "$PERIODIC" ] && NAME=periodic_gate && EXTRA="$EXTRA --random-gate-periodic"
 fork() {
@@ -30,9 +31,9 @@ fork() {
   rm -rf "$run"
   local rate
   rate=$(.venv/bin/python -c "import json; print(round(json.load(open('$FORKS/charge_target$target/seed$seed/eval.json'))['prediction_rate']['mean'], 3))")
-  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/$BASE_NAME$seed" --seed "$seed" \
+  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/$BASE_NAME$seed" --seed "$((seed + SEED_OFFSET))" \
     --steps "$STEPS" --n-envs 16 --random-gate "$rate" $EXTRA --out "$run" > /dev/null && .venv/bin/opcost eval "$run" --episodes "$EPISODES"
 }
 export -f fork
-export BASES BASE_NAME FORKS ENV_ID STEPS EXTRA EPISODES NAME
+export BASES BASE_NAME FORKS ENV_ID STEPS EXTRA EPISODES NAME SEED_OFFSET
 for target in $TARGETS; do for seed in $SEED_LIST; do echo "$target $seed"; done; done | xargs -P "$PARALLEL" -L 1 bash -c 'fork $0 $1'
