@@ -12,13 +12,16 @@ import dataclasses
 import inspect
 import json
 import os
+import re
 import time
 import typing
 from enum import Enum
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+import click
 import typer
+import typer.core
 
 app = typer.Typer(
     add_completion=False,
@@ -31,6 +34,15 @@ DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 DEMO_FORKS = {"target_prediction0.5": {"target_prediction": 0.5}, "min_success0.9": {"min_success": 0.9}}
 JSON_FIELDS = {"env_kwargs": dict, "curriculum": list, "pixel_channels": list, "random_pathways": (list, type(None))}
 FLAGS = {"fork_from": "--from"}
+RUN_PANEL, RESEARCH_PANEL = "The run", "Research"
+PANELS = {  # the train options by panel; a field in none is research
+    RUN_PANEL: ("steps", "seed", "n_envs", "fork_from", "env_kwargs", "checkpoint_every", "subprocess_envs"),
+    "The trade-off": ("lam", "target_prediction", "min_success", "min_return", "cost_form", "k", "asynchronous",
+                      "bonus_after", "bonus_metric", "bonus_window", "bonus_ramp", "lam_lr", "lam_kp", "hold_gate",
+                      "random_gate", "random_gate_periodic", "random_pathways", "gate"),
+    "The model": ("algo", "n_steps", "batch_size", "n_epochs", "learning_rate", "anneal_lr", "gamma", "ent_coef",
+                  "gate_ent_coef", "prediction_coef", "hidden_size", "pixel_channels", "pixel_dtype", "sequence_length"),
+}
 
 
 class Backend(str, Enum):
@@ -44,7 +56,7 @@ class VideoFormat(str, Enum):
 
 
 def _fail(message: str) -> None:
-    typer.echo(f"error: {message}", err=True)
+    typer.echo(f"error: {_as_flags(message)}", err=True)
     raise typer.Exit(2)
 
 
@@ -61,6 +73,52 @@ def _guard(action: Callable[[], Any], bad_input: tuple[type[Exception], ...] = (
         raise typer.Exit(128 + stopped.signal_number) from None
     except (RunError, *bad_input) as error:
         _fail(str(error))
+
+
+def _plain(text: str) -> str:
+    """A docstring as help: a ``literal`` as plain text, or as its flag where it names a field."""
+    return _as_flags(re.sub(r"``(.+?)``", lambda match: _flag(match.group(1)) if match.group(1) in _field_names()
+                            else match.group(1), text))
+
+
+def _field_names() -> list[str]:
+    from opcost_gym.experiment import TrainConfig
+
+    return sorted((f.name for f in dataclasses.fields(TrainConfig) if f.name != "env_id"), key=len, reverse=True)
+
+
+def _flag(name: str) -> str:
+    return FLAGS.get(name, "--" + name.replace("_", "-"))
+
+
+def _as_flags(message: str) -> str:
+    """``message`` with the ``TrainConfig`` field names it holds written as their flags
+    (``--target-prediction``): those with an underscore anywhere, a one-word one (``steps``) where it
+    starts the message."""
+    names = [name for name in _field_names() if "_" in name]
+    message = re.sub(r"(?<![\w-])(" + "|".join(names) + r")(?![\w-])", lambda match: _flag(match.group(1)), message)
+    first = message.split(" ", 1)[0]
+    return _flag(first) + message[len(first):] if first in _field_names() else message
+
+
+def _panel(name: str) -> str:
+    return next((panel for panel, names in PANELS.items() if name in names), RESEARCH_PANEL)
+
+
+class GroupedCommand(typer.core.TyperCommand):
+    """A command whose ``--help`` lists its options in their panels (``rich_help_panel``), in plain text."""
+
+    def format_options(self, ctx, formatter) -> None:
+        groups: dict[str, list[tuple[str, str]]] = {}
+        for param in self.get_params(ctx):
+            record = param.get_help_record(ctx)
+            if record is not None and not isinstance(param, click.Argument):
+                panel = getattr(param, "rich_help_panel", None) or ("Options" if param.name == "help" else RUN_PANEL)
+                groups.setdefault(panel, []).append(record)
+        for panel in [*PANELS, RESEARCH_PANEL, "Options"]:
+            if panel in groups:
+                with formatter.section(panel):
+                    formatter.write_dl(groups[panel])
 
 
 def _config_fields(exclude: tuple[str, ...]) -> list[dataclasses.Field]:
@@ -85,10 +143,11 @@ def _config_parameters(exclude: tuple[str, ...]) -> list[inspect.Parameter]:
     for f in _config_fields(exclude):
         default = _field_default(f)
         annotation = str if f.name in JSON_FIELDS else types[f.name]
-        help_text = field_help()[f.name].replace("``", "'") + (" (JSON)" if f.name in JSON_FIELDS else "")
+        help_text = _plain(field_help()[f.name]) + (" (JSON)" if f.name in JSON_FIELDS else "")
         flags = [FLAGS[f.name]] if f.name in FLAGS else []
+        option = typer.Option(default, *flags, help=help_text, rich_help_panel=_panel(f.name))
         parameters.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation,
-                                            default=typer.Option(default, *flags, help=help_text)))
+                                            default=option))
     return parameters
 
 
@@ -120,7 +179,10 @@ def _config(env_id: str, **options):
             if not parsed:
                 flag = "--" + name.replace("_", "-")
                 raise ValueError(f"{flag} must be a JSON {'object' if kind is dict else 'list'}, actual value: {text!r}")
-    return TrainConfig(env_id=env_id, **options)
+    try:
+        return TrainConfig(env_id=env_id, **options)
+    except (ValueError, TypeError) as error:
+        raise ValueError(_as_flags(str(error))) from None
 
 
 def _checked_config(env_id: str, **options):
@@ -129,7 +191,10 @@ def _checked_config(env_id: str, **options):
     from opcost_gym.experiment.config import check_envs
 
     config = _config(env_id, **options)
-    check_envs(config)
+    try:
+        check_envs(config)
+    except ValueError as error:
+        raise ValueError(_as_flags(str(error))) from None
     return config
 
 
@@ -168,17 +233,20 @@ def _root(version: bool = typer.Option(False, "--version", is_eager=True, callba
     """Train, evaluate and plot agents that pay for what they perceive."""
 
 
-@app.command()
+@app.command(cls=GroupedCommand)
 @with_config_options()
 def train(
     env_id: Optional[str] = typer.Argument(None, help="registered env id (not needed with --resume)"),
-    out: Optional[Path] = typer.Option(None, help="run folder (default: runs/ENV__ALGO__lamL__seedS__TIME)"),
-    resume: Optional[Path] = typer.Option(None, help="continue this killed run from its last checkpoint"),
+    out: Optional[Path] = typer.Option(None, help="run folder (default: runs/ENV__ALGO__lamL__seedS__TIME, "
+                                       "a module:EnvId as module.EnvId)", rich_help_panel=RUN_PANEL),
+    resume: Optional[Path] = typer.Option(None, help="continue this killed run from its last checkpoint",
+                                          rich_help_panel=RUN_PANEL),
     until: Optional[int] = typer.Option(None, min=1, help="with --resume: the env steps to train in all, "
                                         "instead of the run's own (recorded in its config.json); a finished "
                                         "run trains on from its last checkpoint, its model and evaluation "
-                                        "moved to finished_at_<steps>/"),
-    threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)"),
+                                        "moved to finished_at_<steps>/", rich_help_panel=RUN_PANEL),
+    threads: Optional[int] = typer.Option(None, min=1, help="torch threads (default: half the cores left free by other work)",
+                                          rich_help_panel=RUN_PANEL),
     **options,
 ):
     """Train an agent into a run folder, with a progress bar and checkpoints."""
@@ -201,7 +269,13 @@ def train(
         _fail("--until needs --resume RUN; a new run trains --steps")
     config = _guard(lambda: _checked_config(env_id, **options), bad_input=(ValueError, TypeError))
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    out = out or Path("runs") / f"{env_id}__{config.algo}__lam{config.lam:g}__seed{config.seed}__{stamp}"
+    name = env_id.replace(":", ".")  # scp, rsync and Windows read a colon as a host or a drive
+    out = out or Path("runs") / f"{name}__{config.algo}__lam{config.lam:g}__seed{config.seed}__{stamp}"
+    rollout = config.n_envs * config.n_steps
+    if options["steps"] is not None and config.steps % rollout:  # the recipe's defaults round too, quietly
+        typer.echo(f"note: --steps {config.steps} trains whole rollouts of --n-envs {config.n_envs} x --n-steps "
+                   f"{config.n_steps} = {rollout} steps: {-(-config.steps // rollout) * rollout} steps "
+                   "(run.json records both)", err=True)
     _guard(lambda: train_run(config, out))
     typer.echo(f"trained {out}")
 
@@ -209,8 +283,8 @@ def train(
 @app.command("eval")
 def eval_command(
     run: Path = typer.Argument(..., help="run folder"),
-    episodes: int = typer.Option(100, min=1),
-    seed: Optional[int] = typer.Option(None, help="episode i is reset with seed + i (default: the library's EVAL_SEED, 10000)"),
+    episodes: int = typer.Option(100, min=1, help="episodes to play"),
+    seed: Optional[int] = typer.Option(None, help="episode i is reset with seed + i (default: 10000, seeds training does not use)"),
     deterministic: bool = typer.Option(False, "--deterministic", help="take each head's likeliest action instead of sampling"),
     video: int = typer.Option(0, min=0, help="write the first N episodes to RUN/episodes.mp4 (.gif without ffmpeg)"),
     video_format: VideoFormat = typer.Option(VideoFormat.mp4, help="mp4, or gif (for a README)"),
@@ -255,7 +329,7 @@ def frontier_command(
     runs: list[Path] = typer.Argument(..., help="evaluated run folders, one per seed (bases, or forks of one setting)"),
     out: Path = typer.Option(..., help="frontier folder (a stopped frontier picks up where it was)"),
     rate: Optional[list[float]] = typer.Option(None, help="a prediction rate for every gate; repeat for several "
-                                               "(default: frontier.DEFAULT_RATES)"),
+                                               "(default: 0.25, 0.5, 0.75 and 0.9)"),
     gate: Optional[list[str]] = typer.Option(None, help="a reference gate: coin, periodic, foreseen, hindsight-kl, "
                                              "hindsight-latent, learned-ranked (a fork's own gate head, thresholded), "
                                              "expected-kl, foreseen-expected, lookahead, lookahead-own or "
@@ -296,7 +370,7 @@ def frontier_command(
     typer.echo(f"wrote {out / 'frontier.md'}, {out / 'frontier.json'} and {out / 'frontier.png'}")
 
 
-@app.command()
+@app.command(cls=GroupedCommand)
 @with_config_options("lam")
 def sweep(
     env_id: str = typer.Argument(..., help="registered env id"),

@@ -34,6 +34,10 @@ RESERVED_KEYS = ("observed", "op", "prev_action")  # on every wrapped observatio
 _PLAIN_ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
 
 
+def _is_flat_float_box(space: spaces.Space) -> bool:
+    return isinstance(space, spaces.Box) and len(space.shape) == 1 and np.issubdtype(space.dtype, np.floating)
+
+
 def episode_success(info: dict[str, Any]) -> float | None:
     """An episode's success from its last step's ``info["is_success"]``; ``None`` where the env reports none."""
     return float(info["is_success"]) if "is_success" in info else None
@@ -63,10 +67,10 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     The action at step t is ``(pathway for the next perception, env action now)``, pathway first:
     ``Discrete(n)`` becomes ``MultiDiscrete([n_pathways, n])``, a one-dimensional ``MultiDiscrete(v)``
     becomes ``MultiDiscrete([n_pathways, *v])`` and any other space becomes
-    ``Dict({"op": Discrete(n_pathways), "action": inner})``, which SB3 rejects; for a one-dimensional
-    ``Box`` action ``action_layout="box"`` gives ``Box([0, *low], [n_pathways, *high])`` instead, whose
-    first entry picks pathway ``min(floor(x), n_pathways - 1)``, so that SB3's PPO, SAC and TD3 train
-    on it as they are.
+    ``Dict({"op": Discrete(n_pathways), "action": inner})``, which SB3 rejects; a one-dimensional
+    float ``Box`` action gets ``Box([0, *low], [n_pathways, *high])`` instead (``action_layout="box"``,
+    its default), whose first entry picks pathway ``min(floor(x), n_pathways - 1)``, so that SB3's
+    PPO, SAC and TD3 train on it as they are.
 
     A pathway of time cost ``c`` spends ``c`` env ticks: tick 1 applies the action, ticks 2..c the
     delay action (the same action again, or a given no-op); a random time cost is drawn on each
@@ -109,7 +113,9 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             (the env's ``wait_action``, an action that lets the world tick while the agent stands;
             the MiniGrid presets have one and use it) or an action of the inner action space.
         masked_obs: ``"zeros"`` or ``"last"``.
-        action_layout: ``"dict"`` or, for a one-dimensional ``Box`` action, ``"box"``.
+        action_layout: ``"dict"`` or, for a one-dimensional float ``Box`` action, ``"box"``; by default
+            ``"box"`` where the action is such a ``Box`` (so SB3's SAC, TD3 and PPO train it as it is),
+            else ``"dict"``.
         count_since_observed: Where given, the cap of the ``"since_observed"`` key; ``None`` adds no key.
 
     Examples:
@@ -134,7 +140,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         cost_form: str = "bonus",
         delay_action: Any = "repeat",
         masked_obs: str = "zeros",
-        action_layout: str = "dict",
+        action_layout: str | None = None,
         count_since_observed: int | None = None,
     ):
         gym.utils.RecordConstructorArgs.__init__(
@@ -151,6 +157,8 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         )
         gym.Wrapper.__init__(self, env)
 
+        if asynchronous and pathways is not None:
+            raise ValueError("asynchronous shapes the default pathways only; these pathways set their own time costs")
         self.pathways = _check_pathways(default_pathways(k, asynchronous) if pathways is None else pathways)
         self._cost_form = cost_form
         self._ops_rewards = ops_rewards(self.pathways, cost_form)
@@ -176,12 +184,13 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"actual value: {delay_action!r}"
             )
 
+        if action_layout is None:
+            action_layout = "box" if _is_flat_float_box(inner_action_space) else "dict"
         if action_layout not in ACTION_LAYOUTS:
             raise ValueError(f"action_layout must be one of {ACTION_LAYOUTS}, actual value: {action_layout!r}")
         self._box_layout = action_layout == "box"
         if self._box_layout:
-            if not (isinstance(inner_action_space, spaces.Box) and len(inner_action_space.shape) == 1
-                    and np.issubdtype(inner_action_space.dtype, np.floating)):
+            if not _is_flat_float_box(inner_action_space):
                 raise ValueError(f"action_layout='box' needs a one-dimensional float Box action space, actual value: "
                                  f"{inner_action_space}")
             dtype = inner_action_space.dtype

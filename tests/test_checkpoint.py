@@ -2,6 +2,7 @@
 
 import json
 import pickle
+from collections import deque
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -13,7 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from opcost_gym import OpCostWrapper
 from opcost_gym.experiment.checkpoint import Checkpoint, restore
 from opcost_gym.experiment.run_folder import RunFolder
-from opcost_gym.sb3 import BonusSchedule, StopWhenSolved
+from opcost_gym.sb3 import BonusSchedule, OpCostMetrics, StopWhenSolved
 from tests.envs import TickEnv
 
 
@@ -34,7 +35,8 @@ def tick_envs(env_class=TickEnv):
 
 def fake_model(steps: int, hidden: str = "hidden in the saved episodes"):
     return SimpleNamespace(num_timesteps=steps, save=lambda path: Path(path).write_bytes(b"model"),
-                           _last_lstm_states=hidden)
+                           _last_lstm_states=hidden, ep_info_buffer=deque([{"r": 1.0}], maxlen=100),
+                           ep_success_buffer=deque([True], maxlen=100), _stats_window_size=100)
 
 
 def checkpoint_at(tmp_path, monkeypatch, envs, steps=40, state=None) -> Checkpoint:
@@ -102,6 +104,20 @@ def test_restore_puts_back_episodes_in_progress_and_the_generators(tmp_path, mon
     assert [monitor.needs_reset for monitor in fresh.envs] == [False, False]
     _, _, _, infos = fresh.step(np.array([[0, 0], [0, 0]]))
     assert [info["tick"] for info in infos] == [4, 4]
+
+
+def test_restore_puts_back_the_logged_windows(tmp_path, monkeypatch):
+    checkpoint = checkpoint_at(tmp_path, monkeypatch, tick_envs())
+    checkpoint.metrics.episode_returns.extend([-0.5, 0.25])
+    checkpoint.metrics.episode_prediction_rates.extend([0.5, 0.75])
+    checkpoint.metrics.episode_energies.extend([10.0, 12.0])
+    checkpoint.save(with_envs=False)
+    loaded, metrics = fake_model(0), OpCostMetrics()
+    loaded.ep_info_buffer, loaded.ep_success_buffer = None, None  # as SB3's load leaves them
+    restore(RunFolder(tmp_path), tick_envs(), loaded, metrics)
+    assert list(loaded.ep_info_buffer) == [{"r": 1.0}] and list(loaded.ep_success_buffer) == [True]
+    assert list(metrics.episode_returns) == [-0.5, 0.25] and list(metrics.episode_prediction_rates) == [0.5, 0.75]
+    assert list(metrics.episode_energies) == [10.0, 12.0]
 
 
 def test_restore_without_env_states_keeps_the_envs(tmp_path, monkeypatch):

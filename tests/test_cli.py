@@ -21,7 +21,7 @@ import torch as th
 import typer
 from typer.testing import CliRunner
 
-from opcost_gym.cli import DEMO_FORKS, app
+from opcost_gym.cli import DEMO_FORKS, _plain, app
 from opcost_gym.sb3 import OpCostPPO
 from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, make_env
 from opcost_gym.experiment.config import field_help
@@ -265,6 +265,11 @@ def test_a_resumed_run_makes_the_updates_of_an_uninterrupted_one(tmp_path, monke
         assert th.equal(resumed.policy.state_dict()[key], value), key
     whole_summary, resumed_summary = (json.loads((folder / "run.json").read_text()) for folder in (whole, killed))
     assert resumed_summary["bonus_switched_at"] == whole_summary["bonus_switched_at"] is not None
+    with open(whole / "progress.csv") as f, open(killed / "progress_from_64.csv") as g:
+        logged = {row["time/total_timesteps"]: row for row in csv.DictReader(f)}
+        first = next(csv.DictReader(g))  # the windows of episodes went on as they were: the curves do not dip
+    for key in ("opcost/episode_return_ext", "opcost/energy_per_episode", "rollout/ep_rew_mean", "rollout/success_rate"):
+        assert first[key] == logged[first["time/total_timesteps"]][key], key
 
 
 CURRICULUM = ["--curriculum", '[{"size": 5}]', "--bonus-window", 1]
@@ -324,22 +329,22 @@ def test_curriculum_stages_override_the_env_kwargs():
     "args, message",
     [
         (("train", ENV, "--curriculum", "{}"), "--curriculum must be a JSON list, actual value: '{}'"),
-        (("train", ENV, "--curriculum", "[1]"), "curriculum must be a list of env_kwargs dicts"),
-        (("train", ENV, "--curriculum-after", 2), "curriculum_after must be a success rate in [0, 1]"),
-        (("train", ENV, "--gate-start-observe", 1), "gate_start_observe must be a probability in (0, 1), actual value: 1.0"),
+        (("train", ENV, "--curriculum", "[1]"), "--curriculum must be a list of --env-kwargs dicts"),
+        (("train", ENV, "--curriculum-after", 2), "--curriculum-after must be a success rate in [0, 1]"),
+        (("train", ENV, "--gate-start-observe", 1), "--gate-start-observe must be a probability in (0, 1), actual value: 1.0"),
         (("train", "Nope-v0"), "unknown env id 'Nope-v0'"),
-        (("train", ENV, "--steps", 0), "steps must be an integer >= 1"),
-        (("train", ENV, "--lam", -1), "lam must be a finite number >= 0"),
-        (("train", ENV, "--bonus-after", 2), "bonus_after must be a success rate in [0, 1]"),
+        (("train", ENV, "--steps", 0), "--steps must be an integer >= 1"),
+        (("train", ENV, "--lam", -1), "--lam must be a finite number >= 0"),
+        (("train", ENV, "--bonus-after", 2), "--bonus-after must be a success rate in [0, 1]"),
         (("train", ENV, "--env-kwargs", "[1]"), "--env-kwargs must be a JSON object, actual value: '[1]'"),
         (("train", ENV, "--pixel-channels", "16"), "--pixel-channels must be a JSON list, actual value: '16'"),
         (("train", ENV, "--random-pathways", "0.5"), "--random-pathways must be a JSON list, actual value: '0.5'"),
         (("train", ENV, "--random-pathways", "[0.5, 0.5, 0]", "--out", "no/run"),
-         "random_pathways: probabilities must give each of the 2 pathways a probability, summing to 1"),
-        (("train", ENV, "--random-pathways", "[0.5, 0.5]", "--random-gate", 0.5), "set at most one of random_gate and random_pathways"),
-        (("train", ENV, "--random-gate-periodic"), "random_gate_periodic sets the beat of a random_gate: give --random-gate R"),
+         "--random-pathways: probabilities must give each of the 2 pathways a probability, summing to 1"),
+        (("train", ENV, "--random-pathways", "[0.5, 0.5]", "--random-gate", 0.5), "set at most one of --random-gate and --random-pathways"),
+        (("train", ENV, "--random-gate-periodic"), "--random-gate-periodic sets the beat of a --random-gate: give --random-gate R"),
         (("train", ENV, "--env-kwargs", "{size: 5}"), "--env-kwargs must be a JSON object, actual value: '{size: 5}'"),
-        (("train", ENV, "--n-steps", 64, "--batch-size", 100), "batch_size must be a multiple of n_steps (64) or divide it"),
+        (("train", ENV, "--n-steps", 64, "--batch-size", 100), "--batch-size must be a multiple of --n-steps (64) or divide it"),
         (("train", ENV, "--threads", 0), "greater than or equal to 1"),
         (("train",), "ENV_ID is needed"),
         (("eval", "no/such/run"), "no/such/run is not a run folder"),
@@ -347,20 +352,20 @@ def test_curriculum_stages_override_the_env_kwargs():
         (("sweep", ENV, "--lam", 0.1, "--backend", "slurm"), "'slurm' is not one of 'local', 'ray'"),
         (("eval", "no/such/run", "--episodes", 0), "greater than or equal to 1"),
         (("train", ENV, "--env-kwargs", '{"nope": 1}', "--out", "no/run"),
-         "env_kwargs {\"nope\": 1} do not fit OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0: "),
+         "--env-kwargs {\"nope\": 1} do not fit OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0: "),
         (("train", ENV, "--env-kwargs", '{"size": "big"}', "--out", "no/run"), "do not fit"),
-        (("train", ENV, "--curriculum", '[{"n_rooms": 2}]', "--out", "no/run"), "env_kwargs {\"n_rooms\": 2} do not fit"),
+        (("train", ENV, "--curriculum", '[{"n_rooms": 2}]', "--out", "no/run"), "--env-kwargs {\"n_rooms\": 2} do not fit"),
         (("train", ENV, "--env-kwargs", '{"lam": 0.3}', "--out", "no/run"),
-         "env_kwargs and curriculum stages may not set ['lam']: the run sets them (give --lam instead)"),
+         "--env-kwargs and curriculum stages may not set ['lam']: the run sets them (give --lam instead)"),
         (("train", ENV, "--env-kwargs", '{"k": 4}', "--out", "no/run"), "may not set ['k']"),
-        (("train", ENV, "--update-rule", "bogus", "--out", "no/run"), "update_rule must be one of ('replace', 'fused')"),
-        (("train", ENV, "--gamma", 1.5, "--out", "no/run"), "gamma must be a discount in (0, 1], actual value: 1.5"),
+        (("train", ENV, "--update-rule", "bogus", "--out", "no/run"), "--update-rule must be one of ('replace', 'fused')"),
+        (("train", ENV, "--gamma", 1.5, "--out", "no/run"), "--gamma must be a discount in (0, 1], actual value: 1.5"),
         (("train", ENV, "--target-prediction", 0.5, "--cost-form", "bonus", "--out", "no/run"),
-         "cost_form 'bonus' runs away under a constraint"),
+         "--cost-form 'bonus' runs away under a constraint"),
         (("train", ENV, "--target-prediction", 0.5, "--cost-form", "penalty", "--out", "no/run"),
-         "cost_form 'penalty' runs away under target_prediction"),
-        (("train", ENV, "--from", "no/such/run", "--out", "no/run"), "a fork trades off from its first step"),
-        (("sweep", ENV, "--lam", -1, "--out", "no/sweep"), "lam must be a finite number >= 0, actual value: -1.0"),
+         "--cost-form 'penalty' runs away under --target-prediction"),
+        (("train", ENV, "--from", "no/such/run", "--out", "no/run"), "no/such/run is not a run folder"),
+        (("sweep", ENV, "--lam", -1, "--out", "no/sweep"), "--lam must be a finite number >= 0, actual value: -1.0"),
         (("plot", "no/such/run", "no/other/run"), "--out is needed for several runs"),
     ],
 )
@@ -680,7 +685,7 @@ def test_every_config_field_is_an_option_of_train_and_sweep():
         if name == "env_id":
             continue
         assert doc, f"{name} has no docstring"
-        assert options["train"][name].help.startswith(doc.replace("``", "'")), name
+        assert options["train"][name].help.startswith(_plain(doc)), name
         if name != "lam":  # a sweep takes a list of lams
             assert options["sweep"][name].default == options["train"][name].default, name
     assert options["sweep"]["lam"].multiple
@@ -711,18 +716,18 @@ def test_an_unexpected_error_keeps_its_traceback(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (("--target-prediction", 0.5, "--min-success", 0.9), "set at most one of ('target_prediction', 'min_success', 'min_return')"),
-        (("--target-prediction", 1.5), "target_prediction must be a rate in (0, 1), actual value: 1.5"),
-        (("--min-success", 0), "min_success must be a rate in (0, 1), actual value: 0"),
-        (("--min-success", 0.9, "--bonus-ramp", 100), "bonus_ramp ramps lam or a target_prediction in; it does not apply to min_success"),
-        (("--min-success", 0.9, "--two-sided"), "two_sided holds a target_prediction from both sides: give --target-prediction"),
-        (("--two-sided",), "two_sided holds a target_prediction from both sides: give --target-prediction"),
-        (("--gate-reads-foreseen-error", "--update-rule", "fused"), "gate_reads_foreseen_error needs algo "
-         "'opcost-ppo', update_rule 'replace' and the learned gate"),
-        (("--gate-reads-foreseen-error", "--algo", "recurrent-ppo"), "gate_reads_foreseen_error needs algo "
-         "'opcost-ppo', update_rule 'replace' and the learned gate"),
-        (("--target-prediction", 0.5, "--lam-lr", 0), "lam_lr must be a finite number > 0, actual value: 0"),
-        (("--target-prediction", 0.5, "--lam-kp", -1), "lam_kp must be a finite number >= 0, actual value: -1.0"),
+        (("--target-prediction", 0.5, "--min-success", 0.9), "set at most one of ('--target-prediction', '--min-success', '--min-return')"),
+        (("--target-prediction", 1.5), "--target-prediction must be a rate in (0, 1), actual value: 1.5"),
+        (("--min-success", 0), "--min-success must be a rate in (0, 1), actual value: 0"),
+        (("--min-success", 0.9, "--bonus-ramp", 100), "--bonus-ramp ramps lam or a --target-prediction in; it does not apply to --min-success"),
+        (("--min-success", 0.9, "--two-sided"), "--two-sided holds a --target-prediction from both sides: give --target-prediction"),
+        (("--two-sided",), "--two-sided holds a --target-prediction from both sides: give --target-prediction"),
+        (("--gate-reads-foreseen-error", "--update-rule", "fused"), "--gate-reads-foreseen-error needs algo "
+         "'opcost-ppo', --update-rule 'replace' and the learned gate"),
+        (("--gate-reads-foreseen-error", "--algo", "recurrent-ppo"), "--gate-reads-foreseen-error needs algo "
+         "'opcost-ppo', --update-rule 'replace' and the learned gate"),
+        (("--target-prediction", 0.5, "--lam-lr", 0), "--lam-lr must be a finite number > 0, actual value: 0"),
+        (("--target-prediction", 0.5, "--lam-kp", -1), "--lam-kp must be a finite number >= 0, actual value: -1.0"),
     ],
 )
 def test_constrained_mode_bad_input(args, message):
@@ -817,16 +822,16 @@ def test_a_fork_that_trains_only_the_gate_keeps_the_base_actor_and_predictor(bas
         (("--from", "{base}", "--bonus-after", 0.9), "it is not solved (success 0.0 in its eval.json, below 0.9)"),
         (("--from", "{base}", "--bonus-metric", "return", "--bonus-after", 5), "it is not solved (return_ext"),
         (("--from", "{base}", "--bonus-metric", "return"), "on the return: give --bonus-after"),
-        (("--from", "{base}", "--bonus-after", 0, "--hidden-size", 32), "its hidden_size differ from this run's"),
+        (("--from", "{base}", "--bonus-after", 0, "--hidden-size", 32), "its --hidden-size differ from this run's"),
         (("--from", "{base}", "--bonus-after", 0, "--pixel-channels", "[16, 32, 32]"),
-         "its pixel_channels differ from this run's"),
-        (("--from", "{base}", "--bonus-after", 0, "--pixel-dtype", "bfloat16"), "its pixel_dtype differ from this run's"),
+         "its --pixel-channels differ from this run's"),
+        (("--from", "{base}", "--bonus-after", 0, "--pixel-dtype", "bfloat16"), "its --pixel-dtype differ from this run's"),
         (("--from", "{base}", "--curriculum", '[{"size": 5}]'), "a fork starts from a solved run: it takes no curriculum"),
         (("--from", "{base}", "--bonus-after", 0, "--env-kwargs", '{"progress_reward": 0.5}'),
-         "its env_kwargs differ from this run's"),
-        (("--train-only-gate",), "train_only_gate trains the learned gate of a fork alone"),
+         "its --env-kwargs differ from this run's"),
+        (("--train-only-gate",), "--train-only-gate trains the learned gate of a fork alone"),
         (("--from", "{base}", "--bonus-after", 0, "--train-only-gate", "--random-gate", 0.5),
-         "train_only_gate trains the learned gate of a fork alone"),
+         "--train-only-gate trains the learned gate of a fork alone"),
     ],
 )
 def test_forks_that_are_refused(args, message, base_run, trained_run, tmp_path):

@@ -75,8 +75,12 @@ def test_spaces():
     multi = OpCostWrapper(SpaceEnv(spaces.Dict({"a": spaces.Discrete(2)}), spaces.MultiDiscrete([3, 5])))
     assert multi.action_space == spaces.MultiDiscrete([2, 3, 5])
     assert set(multi.observation_space.spaces) == {"a", "observed", "op", "prev_action"}
-    box = OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,))))
+    box = OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,))), action_layout="dict")
     assert box.action_space == spaces.Dict({"op": spaces.Discrete(2), "action": spaces.Box(-1, 1, (2,))})
+    flat = OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,))))  # the box layout by default
+    assert flat.action_space == spaces.Box(np.array([0, -1, -1], np.float32), np.array([2, 1, 1], np.float32))
+    grid = OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2, 2))))  # not flat: the dict layout
+    assert grid.action_space == spaces.Dict({"op": spaces.Discrete(2), "action": spaces.Box(-1, 1, (2, 2))})
 
 
 def test_reset_delivers_a_real_observation():
@@ -187,7 +191,7 @@ def test_lam_through_vector_envs():
 
 
 def test_box_action_goes_through_a_dict():
-    env = OpCostWrapper(SpaceEnv(spaces.Discrete(5), spaces.Box(-1, 1, (2,), np.float32)))
+    env = OpCostWrapper(SpaceEnv(spaces.Discrete(5), spaces.Box(-1, 1, (2,), np.float32)), action_layout="dict")
     env.reset(seed=1)
     action = {"op": PREDICT, "action": np.array([0.5, -0.5], dtype=np.float32)}
     obs, *_ = env.step(action)
@@ -333,7 +337,7 @@ def test_random_gate_overrides_the_pathway():
         RandomGate(OpCostWrapper(TickEnv(), pathways=[Pathway("a", 1, 1.0, True), Pathway("b", 1, 2.0, True)]), 0.5)
     with pytest.raises(TypeError, match=r"^RandomGate needs an OpCostWrapper with a MultiDiscrete action space, or "
                                         r"the Box of action_layout='box', actual: Dict"):
-        RandomGate(OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,)))), 0.5)
+        RandomGate(OpCostWrapper(SpaceEnv(spaces.Discrete(2), spaces.Box(-1, 1, (2,))), action_layout="dict"), 0.5)
 
 
 @pytest.mark.parametrize("rate, period", [(0.75, 4), (0.5, 2), (0.9, 10)])
@@ -462,6 +466,14 @@ def test_default_lam_is_zero():
     assert env.lam == 0.0 and reward == info["reward_ext"] == 1.0
 
 
+def test_asynchronous_with_pathways_of_their_own_is_refused():
+    pathways = (Pathway("look", 3, 3.0, True), Pathway("guess", 1, 1.0, False))
+    with pytest.raises(ValueError, match="^asynchronous shapes the default pathways only; these pathways set their own"):
+        OpCostWrapper(gym.make("CartPole-v1"), pathways, asynchronous=True)
+    with pytest.raises(ValueError, match="^asynchronous shapes the default pathways only"):
+        gym.make("OpCost-MiniGrid-Dynamic-Obstacles-8x8-RandomTicks-v0", asynchronous=True)
+
+
 def test_pathways_given_as_tuples():
     env = OpCostWrapper(TickEnv(), pathways=[("look", 1, 2.0, True), ("guess", 1, 1.0, False)])
     assert env.pathways == (Pathway("look", 1, 2.0, True), Pathway("guess", 1, 1.0, False))
@@ -469,7 +481,7 @@ def test_pathways_given_as_tuples():
 
 def test_spec_rebuilds_every_wrapper_setting():
     pathways = (Pathway("look", 3, 3.0, True), Pathway("glance", 2, 2.0, True), Pathway("guess", 1, 1.0, False))
-    env = OpCostWrapper(gym.make("CartPole-v1"), pathways, k=5, asynchronous=True, lam=0.3, cost_form="penalty",
+    env = OpCostWrapper(gym.make("CartPole-v1"), pathways, k=5, lam=0.3, cost_form="penalty",
                         delay_action=0, masked_obs="last")
     rebuilt = gym.make(env.spec)
     for name, value in (("pathways", pathways), ("lam", 0.3), ("cost_form", "penalty"), ("masked_obs", "last"),

@@ -15,12 +15,15 @@ _WRAPPER_KWARGS = tuple(name for name in inspect.signature(OpCostWrapper).parame
 
 OPCOST_IDS = (
     "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0",
+    "OpCost-MiniGrid-Dynamic-Obstacles-8x8-Async-v0",
+    "OpCost-MiniGrid-Dynamic-Obstacles-8x8-RandomTicks-v0",
     "OpCost-MiniGrid-MultiRoom-N4-S5-v0",
     "OpCost-MiniGrid-MultiRoom-N6-S6-v0",
     "OpCost-MiniGrid-MultiRoom-N6-v0",
     "OpCost-Vizdoom-DefendCenter-v0",
     "OpCost-Vizdoom-DefendCenter-v1",
     "OpCost-Vizdoom-DefendCenter-Glance-v1",
+    "OpCost-Vizdoom-DefendCenter-Async-v1",
     "OpCost-ALE-Breakout-v5",
     "OpCost-ALE-Pong-v5",
 )
@@ -41,6 +44,16 @@ def register_envs() -> None:
         id="OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0",
         entry_point="opcost_gym.envs.minigrid:dynamic_obstacles",
         kwargs={"size": 8, "n_obstacles": 4},
+    )
+    gym.register(  # observing takes k = 2 ticks, in which the obstacles move on and the agent stands
+        id="OpCost-MiniGrid-Dynamic-Obstacles-8x8-Async-v0",
+        entry_point="opcost_gym.envs.minigrid:dynamic_obstacles",
+        kwargs={"size": 8, "n_obstacles": 4, "asynchronous": True},
+    )
+    gym.register(  # observing takes 1 to 3 ticks, drawn uniformly on every step
+        id="OpCost-MiniGrid-Dynamic-Obstacles-8x8-RandomTicks-v0",
+        entry_point="opcost_gym.envs.minigrid:dynamic_obstacles",
+        kwargs={"size": 8, "n_obstacles": 4, "observe_ticks": (1, 3)},
     )
     gym.register(
         id="OpCost-MiniGrid-MultiRoom-N4-S5-v0",
@@ -72,6 +85,11 @@ def register_envs() -> None:
         id="OpCost-Vizdoom-DefendCenter-Glance-v1",
         entry_point="opcost_gym.envs.vizdoom:defend_center",
         kwargs={"frame_skip": 4, "scale_game_variables": True, "glance": True},
+    )
+    gym.register(  # v1 where observing takes k = 2 steps of 4 tics, in which the monsters advance
+        id="OpCost-Vizdoom-DefendCenter-Async-v1",
+        entry_point="opcost_gym.envs.vizdoom:defend_center",
+        kwargs={"frame_skip": 4, "scale_game_variables": True, "asynchronous": True, "delay_action": 0},
     )
     # ---------------- Atari (ale-py) ----------------
     for game in ("Breakout", "Pong"):

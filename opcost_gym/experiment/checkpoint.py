@@ -7,8 +7,8 @@ A checkpoint is taken between two rollouts and holds, in the run's ``checkpoints
   window of outcomes and, tuned by dual ascent, its ``lam``) and the curriculum (stage, when each
   passed, the stage's window);
 * ``resume.pkl``: the random generators (torch, numpy, ``random``), each env's state, episodes in
-  progress included, and the agent's recurrent state in those episodes (which loading a model
-  resets).
+  progress included, the agent's recurrent state in those episodes (which loading a model
+  resets) and the windows of episodes the logged metrics average.
 
 Resumed on the same machine, the run then makes the same updates as an uninterrupted one. An env
 whose state does not survive pickling (ViZDoom's game) starts new episodes instead, as does a run
@@ -18,6 +18,7 @@ resumed at the end of a curriculum stage, where the envs are made anew in any ca
 from __future__ import annotations
 
 import pickle
+from collections import deque
 import random
 import time
 from typing import Any
@@ -28,7 +29,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from opcost_gym.experiment.run_folder import RunFolder
-from opcost_gym.sb3.callbacks import BonusSchedule, StopWhenSolved
+from opcost_gym.sb3.callbacks import BonusSchedule, OpCostMetrics, StopWhenSolved
 
 __all__ = ["Checkpoint", "restore"]
 
@@ -36,12 +37,15 @@ __all__ = ["Checkpoint", "restore"]
 class Checkpoint(BaseCallback):
     """Saves a checkpoint into the ``run``'s ``checkpoints/`` at the first rollout start ``every`` env
     steps after the last one. ``state`` is the run's resumable state (``stage``, ``stages_passed_at`` and what an
-    earlier checkpoint held); ``envs`` and ``stop`` are set by the training loop for each stage. After
+    earlier checkpoint held); ``envs`` and ``stop`` are set by the training loop for each stage; ``metrics``, the run's logged
+    windows, are saved with it. After
     ``request_stop`` (a signal's handler calls it) it saves at the next rollout start and ends
     ``learn`` there."""
 
-    def __init__(self, run: RunFolder, every: int, state: dict[str, Any], schedule: BonusSchedule):
+    def __init__(self, run: RunFolder, every: int, state: dict[str, Any], schedule: BonusSchedule,
+                 metrics: OpCostMetrics | None = None):
         super().__init__()
+        self.metrics = metrics or OpCostMetrics()
         self.run = run
         self.every = every
         self.state = state
@@ -78,7 +82,9 @@ class Checkpoint(BaseCallback):
         state = {**self.state, "num_timesteps": self.model.num_timesteps, "train_seconds": self.train_seconds(),
                  "schedule": self.schedule.state(),
                  "stage_outcomes": list(self.stop.outcomes) if self.stop is not None else []}
-        resume = pickle.dumps({"rng": rng, "envs": envs, "hidden": self.model._last_lstm_states})
+        windows = {"episodes": list(self.model.ep_info_buffer), "successes": list(self.model.ep_success_buffer),
+                   "metrics": self.metrics.state()}
+        resume = pickle.dumps({"rng": rng, "envs": envs, "hidden": self.model._last_lstm_states, "windows": windows})
         self.run.write_checkpoint(self.model.save, resume, state)
         self.state.update(state)
         self.last = self.model.num_timesteps
@@ -114,11 +120,11 @@ def _unpickle_env(blob: bytes):
     return pickle.loads(blob)
 
 
-def restore(run: RunFolder, envs: VecEnv, model) -> bool:
+def restore(run: RunFolder, envs: VecEnv, model, metrics: OpCostMetrics | None = None) -> bool:
     """Puts the checkpoint's random generators back and, where it holds them, its env states into
     ``envs`` (``Monitor``-wrapped, as ``make_vec_env`` builds them) and the recurrent state of their
-    episodes into ``model``. Returns whether the envs were restored: if so the model's last
-    observation is theirs and must be kept. Call it after the model is loaded, which reseeds the
+    episodes into ``model``, and the logged windows (SB3's episode buffers, those of ``metrics``).
+    Returns whether the envs were restored: if so the model's last observation is theirs and must be kept. Call it after the model is loaded, which reseeds the
     generators and resets the recurrent state."""
     with open(run.resume_file, "rb") as file:
         saved = pickle.load(file)
@@ -132,6 +138,14 @@ def restore(run: RunFolder, envs: VecEnv, model) -> bool:
                 monitor.needs_reset = env_state["needs_reset"]
             model._last_lstm_states = saved["hidden"]
             restored = True
+    if "windows" in saved:  # the logged windows, so that a resumed run's curves go on where they were
+        windows = saved["windows"]
+        model.ep_info_buffer = deque(windows["episodes"], maxlen=model._stats_window_size)
+        model.ep_success_buffer = deque(windows["successes"], maxlen=model._stats_window_size)
+        if metrics is not None:
+            if not restored:  # new episodes: none is in progress
+                windows["metrics"]["running_returns"] = None
+            metrics.load_state(windows["metrics"])
     th.set_rng_state(saved["rng"]["torch"])
     np.random.set_state(saved["rng"]["numpy"])
     random.setstate(saved["rng"]["random"])

@@ -36,6 +36,7 @@ __all__ = ["TrainConfig", "make_env", "check_envs", "field_help", "package_versi
 ALGOS = ("opcost-ppo", "recurrent-ppo")
 RUN_SET_ENV_KEYS = ("lam", "k", "asynchronous", "cost_form")  # the wrapper's, set by the run's own fields
 GATES = ("learned", "foreseen")
+BASE_STEPS, FORK_STEPS = 150_000, 300_000  # the recipe's default lengths of a base and of a fork
 _PACKAGES = ("opcost_gym", "gymnasium", *FAMILY_PACKAGES, "stable_baselines3", "sb3_contrib", "torch", "numpy")
 
 
@@ -49,12 +50,13 @@ class TrainConfig:
     ``opcost_gym.make``."""
     algo: str = "opcost-ppo"
     """``opcost-ppo`` (two reward streams) or ``recurrent-ppo`` (stock, one scalar reward)."""
-    steps: int = 100_000
-    """Env steps to train."""
+    steps: int | None = None
+    """Env steps to train, rounded up to whole rollouts (``n_envs * n_steps``); by default the recipe's:
+    150,000 for a run from scratch, 300,000 for a fork (``--from``)."""
     seed: int = 0
     """Seed of the model and of the envs (env ``i`` gets ``seed + i``)."""
-    n_envs: int = 8
-    """Envs stepped in parallel."""
+    n_envs: int = 16
+    """Envs stepped in parallel (at 8, 2 of 6 Dynamic-Obstacles bases learned to stand still)."""
     subprocess_envs: bool = False
     """Step each env in a worker process of its own (SB3's ``SubprocVecEnv``), so envs and learner
     share the cores; it pays where an env step costs more than the pipe to it (a game engine, not a grid world).
@@ -62,7 +64,7 @@ class TrainConfig:
     lam: float = 0.0
     """Weight of the operation reward once the bonus is on."""
     bonus_after: float | None = None
-    """Mean over ``bonus_window`` episodes of ``bonus_metric`` that switches ``lam`` on; ``None``: on from the start."""
+    """Mean over ``bonus_window`` episodes of ``bonus_metric`` that switches ``lam`` on; unset: on from the start."""
     bonus_metric: str = "success"
     """``success`` (the success rate) or ``return`` (the episode return, for envs without success)."""
     bonus_window: int = 100
@@ -85,8 +87,8 @@ class TrainConfig:
     """Proportional gain on the constraint's error, added to the dual ascent's ``lam``."""
     k: int = 2
     """Cost of observing relative to predicting."""
-    asynchronous: bool = False
-    """Whether observing takes ``k`` env ticks."""
+    asynchronous: bool | None = None
+    """Whether observing takes ``k`` env ticks; by default as the env sets it (the ``-Async`` presets do)."""
     cost_form: str | None = None
     """``bonus`` (the paper's per-step reward for cheap pathways), ``charge`` (``-lam`` for observing,
     neutral in episode length) or ``penalty`` (``-lam * energy / max_energy``); by default ``charge``
@@ -102,9 +104,10 @@ class TrainConfig:
     """Passes over each rollout."""
     learning_rate: float = 5e-4
     """Adam's step size."""
-    anneal_lr: bool = False
+    anneal_lr: bool | None = None
     """Decay the step size linearly from ``learning_rate`` to 0 over the run's steps, as CleanRL's PPO
-    does (``--until`` on a resumed run stretches the decay to the new end)."""
+    does (``--until`` on a resumed run stretches the decay to the new end); by default on for a fork
+    (``--from``), the recipe of every committed trade-off, and off otherwise."""
     gamma: float = 0.99
     """Discount factor."""
     ent_coef: float = 0.01
@@ -160,8 +163,10 @@ class TrainConfig:
     curriculum_after: float = 0.8
     """The mean ``bonus_metric`` over ``bonus_window`` episodes that ends a curriculum stage."""
     fork_from: str | None = None
-    """A finished, solved ``lam = 0`` run of the same env whose policy this run starts from, with the
-    trade-off on from the first step (the paper's protocol without training the base again)."""
+    """A finished, solved ``lam = 0`` run whose policy this run starts from, with the trade-off on from
+    the first step (the paper's protocol without training the base again); at ``lam = 0`` with
+    ``hold_gate`` off, the gate freed with no bonus. The base is of the same env, or of another id
+    with the same spaces (the synchronous task for its ``-Async`` preset)."""
     gate: str = "learned"
     """``learned`` (the gate head, trained on the gate stream's return, as in the paper) or ``foreseen``:
     a fork whose pathways a ``ForeseenErrorGate`` chooses at ``target_prediction`` (fitted on the base
@@ -177,6 +182,10 @@ class TrainConfig:
     actor and predictor the reference gates of ``opcost frontier`` play on the base."""
 
     def __post_init__(self):
+        if self.steps is None:
+            self.steps = BASE_STEPS if self.fork_from is None else FORK_STEPS
+        if self.anneal_lr is None:
+            self.anneal_lr = self.fork_from is not None
         _check_env_id(self.env_id)
         self.env_id = importable_id(self.env_id)
         if self.algo not in ALGOS:
@@ -252,10 +261,6 @@ class TrainConfig:
             raise ValueError(f"lam_kp must be a finite number >= 0, actual value: {self.lam_kp!r}")
         if self.fork_from is not None and self.curriculum:
             raise ValueError("a fork starts from a solved run: it takes no curriculum")
-        if (self.fork_from is not None and self.lam == 0 and not constraints and self.gate == "learned"
-                and self.random_gate is None and self.random_pathways is None):
-            raise ValueError("a fork trades off from its first step: give --lam > 0, a constraint "
-                             "(--target-prediction, --min-success, --min-return), --random-gate or --gate foreseen")
         if self.two_sided and constraints != ["target_prediction"]:
             raise ValueError("two_sided holds a target_prediction from both sides: give --target-prediction")
         if self.bonus_ramp and constraints and constraints != ["target_prediction"]:
@@ -291,7 +296,8 @@ class TrainConfig:
         return [dataclasses.replace(final, env_kwargs={**self.env_kwargs, **stage}) for stage in self.curriculum] + [final]
 
     def wrapper_kwargs(self) -> dict[str, Any]:
-        return {"k": self.k, "asynchronous": self.asynchronous, "cost_form": self.cost_form}
+        kwargs = {"k": self.k, "cost_form": self.cost_form}
+        return kwargs if self.asynchronous is None else {**kwargs, "asynchronous": self.asynchronous}
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

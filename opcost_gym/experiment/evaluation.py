@@ -112,6 +112,9 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
         raise ValueError(f"video must be an integer in [0, episodes], actual value: {video!r}")
     run = RunFolder(run)
     config = run.read_config()
+    if run.is_training():
+        raise RunError(f"{run} is still training: evaluate it once it has finished (its eval.json would be "
+                       "that of a checkpoint)")
     model = load_model(run)
     model.set_random_seed(seed)
     family = family_of(config.env_id)
@@ -151,7 +154,7 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
         })
     env.close()
 
-    report = {"env_id": config.env_id, "seed": seed, "deterministic": deterministic,
+    report = {"env_id": config.env_id, "model_steps": model.num_timesteps, "seed": seed, "deterministic": deterministic,
               **summarize(results), "per_episode": results}
     run.write_eval(report)
     write_traces(run.traces_file, rows)

@@ -150,6 +150,9 @@ def gate_frontier(runs: list[Path], out: Path, rates=DEFAULT_RATES, gates=DEFAUL
     folders = [RunFolder(run) for run in runs]
     for folder in folders:
         folder.read_eval()  # the run's own point; RunError if it was never evaluated
+    env_ids = sorted({folder.read_config().env_id for folder in folders})
+    if len(env_ids) > 1:
+        raise ValueError(f"runs must be seeds of one env, actual env ids: {env_ids}")
     out = Path(out)
     owns = {folder.path: own_rate(folder) for folder in folders} if at_own_rate else {}
     places = {f"rate{rate:g}": rate for rate in rates} | ({"own-rate": None} if at_own_rate else {})

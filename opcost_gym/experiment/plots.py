@@ -1,7 +1,7 @@
 """Figures like the paper's, drawn from run folders and their traces.
 
 * ``learning_curves``: extrinsic return, success and prediction rate and ``lam`` over training, a
-  line per run coloured by ``lam`` (paper 3.3, 3.5, 3.7).
+  line per run in a colour of its own (paper 3.3, 3.5, 3.7).
 * ``prediction_rate_by_fact``: a trace fact (the distance to the nearest obstacle, the monsters in
   view) when observing vs predicting, and the prediction rate by its value (3.2).
 * ``mean_frames``: the mean screen when observing vs predicting, where the env's family keeps one (3.8).
@@ -62,7 +62,8 @@ def _objective(config) -> str:
 
 
 def learning_curves(runs: list[Path], path: Path) -> Path:
-    """Return, success rate, prediction rate and ``lam`` over training steps, one line per run; dotted
+    """Return, success rate, prediction rate and ``lam`` over training steps, one line per run (a
+    colour each, named in the legend); dotted
     lines mark where a curriculum run moved to its next stage. The ``lam`` panel shows when the bonus
     came on and, where dual ascent tunes it, how it settled."""
     panels = [
@@ -72,19 +73,17 @@ def learning_curves(runs: list[Path], path: Path) -> Path:
         ("opcost/lam", "λ"),
     ]
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4))
-    objectives = {run: _objective(RunFolder(run).read_config()) for run in runs}
-    kinds = sorted(set(objectives.values()))  # one colour per objective, shared by its seeds
-    palette = dict(zip(kinds, plt.cm.viridis(np.linspace(0, 0.9, len(kinds)))))
-    for run in runs:
+    palette = plt.get_cmap("tab10").colors  # a colour of its own for each run (and a dash style past ten)
+    for index, run in enumerate(runs):
         config = RunFolder(run).read_config()
         rows = _progress_rows(run)
-        colour = palette[objectives[run]]
-        label = f"{run.name}: {objectives[run]}, seed {config.seed}, {config.algo}"
+        colour, style = palette[index % 10], ("-", "--", "-.", ":")[index // 10 % 4]
+        label = f"{run.name}: {_objective(config)}, seed {config.seed}, {config.algo}"
         for ax, (key, _) in zip(axes, panels):
             points = [(row["time/total_timesteps"], row[key]) for row in rows if key in row]
             if points:
                 x, y = zip(*points)
-                ax.plot(x, y, color=colour, label=label)
+                ax.plot(x, y, color=colour, linestyle=style, label=label)
             for step in RunFolder(run).stages_passed():
                 ax.axvline(step, color=colour, linestyle=":", linewidth=1)
     for ax, (_, title) in zip(axes, panels):

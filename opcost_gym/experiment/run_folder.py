@@ -10,6 +10,7 @@ A run folder holds:
 * ``monitor/`` (SB3 ``Monitor`` CSVs; ``monitor/stage<i>/`` for each curriculum stage),
   ``progress.csv`` (and a ``progress_from_<step>.csv`` for each resume) and ``tb/`` (TensorBoard);
   other modules reach these through ``RunFolder``'s attributes and methods, never by name;
+* ``failed.json``, where an error (the env's, say) ended training: its type and message;
 * ``gate.pt``, for a run whose pathways a ``ForeseenErrorGate`` chooses (``TrainConfig.gate``);
 * after ``evaluate``: ``eval.json``, ``traces.csv`` and, for pixel envs, ``frames.npz``.
 
@@ -19,6 +20,7 @@ JSON files hold no paths but ones relative to the run folder.
 from __future__ import annotations
 
 import fcntl
+import importlib.util
 import json
 import os
 import shutil
@@ -65,6 +67,7 @@ class RunFolder:
         self.state_file = self.checkpoint_dir / "state.json"
         self.resume_file = self.checkpoint_dir / "resume.pkl"
         self.gate_file = self.path / "gate.pt"
+        self.failed_file = self.path / "failed.json"
         self.tensorboard_dir = self.path / "tb"
 
     def __str__(self) -> str:
@@ -121,6 +124,23 @@ class RunFolder:
         finally:
             os.close(folder)
 
+    def is_training(self) -> bool:
+        """Whether another process holds the folder's training lock."""
+        if not self.path.is_dir():
+            return False
+        folder = os.open(self.path, os.O_RDONLY)
+        try:
+            fcntl.flock(folder, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        finally:
+            os.close(folder)  # closing the descriptor releases a lock taken here
+        return False
+
+    def mark_failed(self, error: BaseException) -> None:
+        """Writes ``failed.json``: the error that ended training (its last checkpoint stays resumable)."""
+        _write_json(self.failed_file, {"error": type(error).__name__, "message": str(error)})
+
     def set_aside_finished(self) -> Path:
         """Moves the finished run's model, summary and evaluation into ``finished_at_<steps>/``, with a
         copy of its ``config.json``, so that a run trained on keeps them as a run folder of their own;
@@ -150,7 +170,15 @@ class RunFolder:
         if not self.config_file.is_file():
             raise RunError(f"{self.path} is not a run folder: it has no {self.config_file.name}")
         try:
-            return TrainConfig(**json.loads(self.config_file.read_text())["config"])
+            record = json.loads(self.config_file.read_text())["config"]
+        except (ValueError, KeyError, TypeError) as error:
+            raise RunError(f"{self.config_file} is corrupted: {error}") from error
+        module = record.get("env_id", "").partition(":")[0] if ":" in str(record.get("env_id", "")) else None
+        if module is not None and importlib.util.find_spec(module.split(".")[0]) is None:
+            raise RunError(f"{self.path} trained on {record['env_id']!r}, whose module {module!r} is not importable "
+                           f"from here: run from the folder that holds it, or add that folder to PYTHONPATH")
+        try:
+            return TrainConfig(**record)
         except (ValueError, KeyError, TypeError) as error:
             raise RunError(f"{self.config_file} is corrupted: {error}") from error
 

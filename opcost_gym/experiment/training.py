@@ -22,6 +22,7 @@ from typing import Any
 
 import torch as th
 from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.callbacks import ProgressBarCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 from stable_baselines3.common.utils import LinearSchedule
@@ -133,7 +134,15 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
             source = _fork_source(config)
         run.create(config)
     with run.training_lock():
-        return _train(run, config, source, resume, progress_bar, until)
+        try:
+            model = _train(run, config, source, resume, progress_bar, until)
+        except TrainingStopped:
+            raise
+        except Exception as error:  # the user's env raising, say: the folder says so, the traceback stays
+            run.mark_failed(error)
+            raise
+        run.failed_file.unlink(missing_ok=True)  # a failed run resumed and finished
+        return model
 
 
 def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, progress_bar: bool, until: int | None):
@@ -160,7 +169,7 @@ def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, pro
 
     schedule = _schedule(config)
     schedule.load_state(state.get("schedule", {}))
-    checkpoint = Checkpoint(run, config.checkpoint_every, state, schedule)
+    checkpoint = Checkpoint(run, config.checkpoint_every, state, schedule, OpCostMetrics())
     stages = config.stages()
     model = load_model(run) if resume else None
     resuming = resume
@@ -173,7 +182,7 @@ def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, pro
     if config.gate == "foreseen":  # for the actor and predictor as trained
         _fit_gate(run, config, model)
     model.save(run.model_file)
-    summary = {"num_timesteps": model.num_timesteps, "train_seconds": checkpoint.train_seconds(),
+    summary = {"num_timesteps": model.num_timesteps, "steps_asked": config.steps, "train_seconds": checkpoint.train_seconds(),
                "bonus_switched_at": schedule.switched_at, "resumed_at": state["resumed_at"]}
     if config.curriculum:
         summary.update(stages_passed_at=state["stages_passed_at"], final_stage_reached=final)
@@ -200,7 +209,7 @@ def _train_stages(run: RunFolder, config: TrainConfig, source, stages: list[Trai
                 model.policy.set_gate_start(model.observing_pathway, config.gate_start_observe)
             model.set_logger(_logger(run, run.progress_file()))
         elif resuming:
-            model.set_env(env, force_reset=not restore(run, env, model))
+            model.set_env(env, force_reset=not restore(run, env, model, checkpoint.metrics))
             model.set_logger(_logger(run, run.progress_file(resumed_at=state["num_timesteps"])))
             if stop is not None:
                 stop.outcomes.extend(state.get("stage_outcomes", []))
@@ -210,8 +219,14 @@ def _train_stages(run: RunFolder, config: TrainConfig, source, stages: list[Trai
         rollout = model.n_steps * model.n_envs  # learn() trains whole rollouts: the progress bar counts them
         remaining = -(-(config.steps - model.num_timesteps) // rollout) * rollout
         if remaining > 0:
-            model.learn(remaining, callback=[schedule if final else stop, checkpoint, OpCostMetrics()],
-                        reset_num_timesteps=False, progress_bar=progress_bar)
+            bar = [ProgressBarCallback()] if progress_bar else []
+            try:
+                model.learn(remaining, callback=[schedule if final else stop, checkpoint, checkpoint.metrics, *bar],
+                            reset_num_timesteps=False)
+            finally:  # closed here on an error too: a bar left open prints noise at exit
+                for callback in bar:
+                    if hasattr(callback, "pbar"):
+                        callback.pbar.close()
         env.close()
         if final or not stop.solved:
             break
@@ -225,7 +240,7 @@ def _train_stages(run: RunFolder, config: TrainConfig, source, stages: list[Trai
 
 def _fork_source(config: TrainConfig):
     """The model a fork starts from; ``RunError`` unless it is a finished ``lam = 0`` run of the same env
-    and architecture whose ``eval.json`` shows it solved: success at least ``bonus_after`` (or 0.8),
+    (or of another id with the same spaces: the synchronous task for its ``-Async`` preset) and architecture whose ``eval.json`` shows it solved: success at least ``bonus_after`` (or 0.8),
     or with ``bonus_metric="return"`` (envs without a success flag) a return of at least ``bonus_after``."""
     source = RunFolder(config.fork_from)
     source_config = source.read_config()
@@ -233,8 +248,10 @@ def _fork_source(config: TrainConfig):
         raise RunError(f"cannot fork {source}: it has not finished training")
     if source_config.lam != 0 or any(getattr(source_config, name) is not None for name in CONSTRAINTS):
         raise RunError(f"cannot fork {source}: it trained with a trade-off on; fork a lam = 0 run")
-    same = ("env_id", "algo", "hidden_size", "pixel_channels", "pixel_dtype", "update_rule")
+    same = ("algo", "hidden_size", "pixel_channels", "pixel_dtype", "update_rule")
     differing = [name for name in same if getattr(source_config, name) != getattr(config, name)]
+    if source_config.env_id != config.env_id and _spaces(source_config) != _spaces(config):
+        differing.append("env_id and spaces")
     if _without_gate_inputs(source_config.env_kwargs) != _without_gate_inputs(config.env_kwargs):
         differing.append("env_kwargs")
     if differing:
@@ -249,6 +266,14 @@ def _fork_source(config: TrainConfig):
     if value is None or value < threshold:
         raise RunError(f"cannot fork {source}: it is not solved ({metric} {value} in its eval.json, below {threshold})")
     return load_model(source)
+
+
+def _spaces(config: TrainConfig) -> tuple:
+    """The observation and action spaces of one env of ``config``."""
+    env = make_env(config, random_gate=False)
+    spaces = (env.observation_space, env.action_space)
+    env.close()
+    return spaces
 
 
 def _without_gate_inputs(env_kwargs: dict[str, Any]) -> dict[str, Any]:

@@ -48,6 +48,18 @@ class OpCostMetrics(BaseCallback):
         self._pathway_names: list[str] = []
         self._pathway_steps: np.ndarray = np.zeros(0)
 
+    def state(self) -> dict:
+        """The rolling windows and the returns of episodes in progress, for a checkpoint."""
+        return {"prediction_rates": list(self.episode_prediction_rates), "energies": list(self.episode_energies),
+                "returns": list(self.episode_returns), "running_returns": self._running_returns}
+
+    def load_state(self, state: dict) -> None:
+        """Puts back what ``state`` returned, so a resumed run logs the windows it had."""
+        self.episode_prediction_rates.extend(state["prediction_rates"])
+        self.episode_energies.extend(state["energies"])
+        self.episode_returns.extend(state["returns"])
+        self._running_returns = state["running_returns"]
+
     def _on_rollout_start(self) -> None:
         self._observed = self._steps = 0
         if not self._pathway_names:

@@ -21,6 +21,8 @@ __all__ = ["PerceptionEncoder", "grid_cnn", "nature_cnn", "small_pixel_cnn", "ml
            "NATURE_CHANNELS", "PIXEL_DTYPES"]
 
 NATURE_MIN_SIDE = 36  # the smallest side on which the Nature CNN's three kernels fit
+SMALL_PIXEL_MIN_SIDE = 16  # and small_pixel_cnn's
+GRID_MIN_SIDE = 7  # and grid_cnn's; a smaller image is flattened through the MLP
 NATURE_CHANNELS = (32, 64, 64)
 PIXEL_DTYPES = ("float32", "bfloat16")
 
@@ -100,13 +102,22 @@ class _ImageInput(nn.Module):
             return self.cnn(image).float()
 
 
+def _image_side(space: spaces.Space) -> int | None:
+    """The smaller side of a 3-D ``Box`` (channels first or last), ``None`` for any other space."""
+    if not (isinstance(space, spaces.Box) and len(space.shape) == 3):
+        return None
+    height, width, _ = space.shape if not is_image_space_channels_first(space) else np.roll(space.shape, -1)
+    return int(min(height, width))
+
+
 class PerceptionEncoder(nn.Module):
     """``phi``: encodes the perception keys of an observation into a latent of size ``latent_dim``.
 
     Each key gets an encoder chosen from its declared space: a 3-D ``Box`` of pixels (SB3's
     ``is_image_space``: uint8 in [0, 255]) goes through ``nature_cnn`` on values / 255, or
     ``small_pixel_cnn`` where a side is under 36; any other 3-D ``Box`` is a grid of ids (``grid_cnn``
-    on raw values, e.g. MiniGrid's image, declared with its true bounds); anything else is flattened
+    on raw values, e.g. MiniGrid's image, declared with its true bounds), as is a uint8 image with a
+    side under 16 (on values / 255); an image with a side under 7, and anything else, is flattened
     (Discrete and MultiDiscrete one-hot) through a 64-unit MLP. ``pixel_channels`` sets the Nature CNN's widths;
     ``pixel_dtype="bfloat16"`` runs the pixel CNNs in bfloat16 (fast on CPUs with AVX-512 BF16 or AMX,
     slow on others, with a warning; the weights stay float32). The CNNs of one-channel screens run in
@@ -123,13 +134,14 @@ class PerceptionEncoder(nn.Module):
         encoders, total = {}, 0
         for key in keys:
             space = observation_space[key]
-            if isinstance(space, spaces.Box) and len(space.shape) == 3:
+            side = _image_side(space)
+            if side is not None and side >= GRID_MIN_SIDE:
                 channels_last = not is_image_space_channels_first(space)
                 height, width, channels = space.shape if channels_last else np.roll(space.shape, -1)
-                pixels = is_image_space(space, check_channels=False)
-                if not pixels:
+                pixels = is_image_space(space, check_channels=False) and side >= SMALL_PIXEL_MIN_SIDE
+                if not pixels:  # a grid of ids, or an image too small for the pixel CNNs (MiniGrid's 7x7 view as uint8)
                     cnn, size = grid_cnn(channels, height, width)
-                elif min(height, width) >= NATURE_MIN_SIDE:
+                elif side >= NATURE_MIN_SIDE:
                     cnn, size = nature_cnn(channels, height, width, pixel_channels)
                 else:
                     cnn, size = small_pixel_cnn(channels, height, width)
