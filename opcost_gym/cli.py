@@ -32,7 +32,9 @@ app = typer.Typer(
 
 DEMO_ENV = "OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0"
 DEMO_FORKS = {"target_prediction0.5": {"target_prediction": 0.5}, "min_success0.9": {"min_success": 0.9}}
-JSON_FIELDS = {"env_kwargs": dict, "curriculum": list, "pixel_channels": list, "random_pathways": (list, type(None))}
+JSON_FIELDS = {"env_kwargs": dict, "curriculum": list, "pixel_channels": list, "random_pathways": (list, type(None)),
+               "pathway_energies": (dict, type(None))}
+WORDS = {"pathway_energies": ("measured",)}  # what a JSON field also takes as a bare word
 FLAGS = {"fork_from": "--from"}
 RUN_PANEL, RESEARCH_PANEL = "The run", "Research"
 PANELS = {  # the train options by panel; a field in none is research
@@ -169,6 +171,8 @@ def _config(env_id: str, **options):
     from opcost_gym.experiment import TrainConfig
 
     for name, kind in JSON_FIELDS.items():
+        if name in options and options[name] in WORDS.get(name, ()):
+            continue
         if name in options:
             text = options[name]
             try:
@@ -177,8 +181,10 @@ def _config(env_id: str, **options):
             except ValueError:
                 parsed = False
             if not parsed:
-                flag = "--" + name.replace("_", "-")
-                raise ValueError(f"{flag} must be a JSON {'object' if kind is dict else 'list'}, actual value: {text!r}")
+                first = kind[0] if isinstance(kind, tuple) else kind
+                words = "".join(f" or {word!r}" for word in WORDS.get(name, ()))
+                raise ValueError(f"{_flag(name)} must be a JSON {'object' if first is dict else 'list'}{words}, "
+                                 f"actual value: {text!r}")
     try:
         return TrainConfig(env_id=env_id, **options)
     except (ValueError, TypeError) as error:
@@ -412,7 +418,6 @@ def demo(
 
     from opcost_gym.experiment import RunFolder, TrainConfig, evaluate, plot_runs, run_jobs, use_threads
     from opcost_gym.experiment import train as train_run
-    from opcost_gym.experiment.frontier import energy_per_success
     from opcost_gym.experiment.sweep import aggregate
 
     base = TrainConfig(DEMO_ENV, steps=base_steps, n_envs=16, bonus_after=0.9)
@@ -432,12 +437,20 @@ def demo(
     typer.echo("the two forks, side by side:")
     _guard(lambda: run_jobs({out / name: config for name, config in forks.items()}, episodes=episodes, workers=2))
     written, _ = plot_runs(runs, out / "figures")
-    rows = [{"run": run.name, **row, "energy_per_success": energy_per_success(RunFolder(run).read_eval())}
-            for run in runs for row in aggregate([run])]
-    lines = ["| run | success | prediction rate | energy | energy per successful episode |", "|---|---|---|---|---|"]
-    lines += [f"| {row['run']} | {row['success_mean']:.2f} | {row['prediction_rate_mean']:.2f} | {row['energy_mean']:.1f} | "
-              + ("n/a" if row["energy_per_success"] is None else f"{row['energy_per_success']:.1f}") + " |"
-              for row in rows]
+    rows = []
+    for run in runs:
+        units = RunFolder(run).read_eval()["energy_units"]
+        rows += [{"run": run.name, **row, **{f"{unit}_per_success": units[unit]["per_success"] for unit in units}}
+                 for row in aggregate([run])]
+    lines = ["| run | success | prediction rate | energy per successful episode | against the base | "
+             "measured compute per successful episode, in predictor steps | against the base |", "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        cells = [row["run"], f"{row['success_mean']:.2f}", f"{row['prediction_rate_mean']:.2f}"]
+        for unit in ("report", "measured"):
+            value, base_value = row[f"{unit}_per_success"], rows[0][f"{unit}_per_success"]
+            cells.append("n/a" if value is None else f"{value:.1f}")
+            cells.append("n/a" if value is None or not base_value else f"{value / base_value:.2f}x")
+        lines.append("| " + " | ".join(cells) + " |")
     (out / "demo.md").write_text("\n".join(lines) + "\n")
     (out / "demo.json").write_text(json.dumps({"rows": rows, "seconds": time.perf_counter() - start}, indent=2))
     typer.echo("\n".join(lines))

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from typing import Any, Sequence
 
@@ -32,6 +33,15 @@ REWARD_EXT_KEY, REWARD_OPS_KEY, OP_KEY, OBSERVED_KEY, ENERGY_KEY = "reward_ext",
 EPISODE_KEY = "opcost_episode"  # in the info of an episode's last step
 RESERVED_KEYS = ("observed", "op", "prev_action")  # on every wrapped observation
 _PLAIN_ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
+
+
+def _with_energies(pathways: tuple[Pathway, ...], energies: dict[str, float] | None) -> tuple[Pathway, ...]:
+    if energies is None:
+        return pathways
+    names = [p.name for p in pathways]
+    if not isinstance(energies, dict) or sorted(energies) != sorted(names):
+        raise ValueError(f"energies must give an energy to each of the pathways {names}, actual value: {energies!r}")
+    return tuple(dataclasses.replace(p, energy_cost=energies[p.name]) for p in pathways)
 
 
 def _is_flat_float_box(space: spaces.Space) -> bool:
@@ -117,6 +127,8 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ``"box"`` where the action is such a ``Box`` (so SB3's SAC, TD3 and PPO train it as it is),
             else ``"dict"``.
         count_since_observed: Where given, the cap of the ``"since_observed"`` key; ``None`` adds no key.
+        energies: Each pathway's energy by name, in place of its own (``measured_energies`` gives
+            them in the policy's multiply-adds); ``None`` keeps them.
 
     Examples:
         >>> import gymnasium as gym
@@ -142,6 +154,7 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         masked_obs: str = "zeros",
         action_layout: str | None = None,
         count_since_observed: int | None = None,
+        energies: dict[str, float] | None = None,
     ):
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -154,12 +167,14 @@ class OpCostWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             masked_obs=masked_obs,
             action_layout=action_layout,
             count_since_observed=count_since_observed,
+            energies=energies,
         )
         gym.Wrapper.__init__(self, env)
 
         if asynchronous and pathways is not None:
             raise ValueError("asynchronous shapes the default pathways only; these pathways set their own time costs")
-        self.pathways = _check_pathways(default_pathways(k, asynchronous) if pathways is None else pathways)
+        self.pathways = _with_energies(_check_pathways(default_pathways(k, asynchronous) if pathways is None else pathways),
+                                       energies)
         self._cost_form = cost_form
         self._ops_rewards = ops_rewards(self.pathways, cost_form)
         self.lam = lam

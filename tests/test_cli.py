@@ -612,7 +612,9 @@ def test_demo_trains_a_base_forks_two_trade_offs_evaluates_and_plots(tmp_path, m
     assert png_size(out / "figures" / "learning_curves.png") == (2000, 400)
     table = (out / "demo.md").read_text().splitlines()
     assert [line.split("|")[1].strip() for line in table[2:]] == ["base", *DEMO_FORKS]
-    assert table[0].endswith("| energy per successful episode |")
+    assert table[0] == ("| run | success | prediction rate | energy per successful episode | against the base | "
+                        "measured compute per successful episode, in predictor steps | against the base |")
+    assert [line.split("|")[5].strip() for line in table[2:3]] in (["1.00x"], ["n/a"])  # the base against itself
     assert "figure:" in result.output
     again = invoke(*args)  # replaces the earlier demo
     assert again.exit_code == 0, again.output
@@ -901,7 +903,7 @@ BAD_VALUES = {
     "n_epochs": 0, "learning_rate": -1, "gamma": 0, "ent_coef": -0.1, "gate_ent_coef": "nan", "prediction_coef": -1,
     "prediction_horizon": 0, "gate_start_observe": 1.0, "hidden_size": 0, "pixel_channels": "[1, 2]",
     "pixel_dtype": "int8", "update_rule": "sum", "checkpoint_every": 0, "sequence_length": 5, "random_gate": 2, "random_pathways": "[1, 1]", "curriculum": "{}",
-    "curriculum_after": 2, "fork_from": "no/such/run", "gate": "oracle",
+    "curriculum_after": 2, "fork_from": "no/such/run", "gate": "oracle", "pathway_energies": "[1]",
     "foreseen_target": "oracle",
 }
 # the last four are refused only beside other options (above)

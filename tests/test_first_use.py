@@ -220,3 +220,34 @@ def test_bad_time_costs_exit_2_naming_the_flag_with_no_run_folder(args, message,
     result = invoke("train", *args, "--out", tmp_path / "run")
     assert result.exit_code == 2 and message in result.output and len(result.output.strip().splitlines()) == 1
     assert not (tmp_path / "run").exists()
+
+
+def test_measured_energies_are_recorded_and_every_evaluation_reports_both_units(tmp_path):
+    run = tmp_path / "measured"
+    result = invoke("train", ENV, "--steps", 32, *TINY, "--pathway-energies", "measured", "--out", run)
+    assert result.exit_code == 0, result.output
+    energies = json.loads((run / "config.json").read_text())["config"]["pathway_energies"]
+    assert energies["predict"] == 1.0 and energies["observe"] > 1  # at hidden size 16 the encoder costs more
+    assert TrainConfig(ENV, pathway_energies="measured").pathway_energies["observe"] < 1  # at 128, less
+    env = opcost_gym.experiment.make_env(RunFolder(run).read_config())
+    assert [p.energy_cost for p in env.get_wrapper_attr("pathways")] == [energies["observe"], 1.0]
+    report = evaluate(run, episodes=2)
+    assert report["energy_units"]["report"]["per_pathway"] == {"observe": 2.0, "predict": 1.0}
+    assert report["energy_units"]["measured"]["per_pathway"] == pytest.approx(energies)
+    episodes = report["per_episode"]
+    measured = sum(e["op_counts"]["observe"] * energies["observe"] + e["op_counts"]["predict"] for e in episodes)
+    assert report["energy_units"]["measured"]["per_episode"]["mean"] == pytest.approx(measured / 2)
+    assert report["energy"]["mean"] == pytest.approx(measured / 2)  # the run's own energy is the measured one
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--pathway-energies", "measured", "--algo", "recurrent-ppo"),
+     "--pathway-energies 'measured' counts the multiply-adds of OpCostPolicy: it needs algo 'opcost-ppo'"),
+    (("--pathway-energies", "many"), "--pathway-energies must be a JSON object or 'measured', actual value: 'many'"),
+    (("--pathway-energies", '{"observe": 2}'), "energies must give an energy to each of the pathways ['observe', 'predict']"),
+    (("--pathway-energies", '{"observe": -1, "predict": 1}'), "energy_cost must be a finite float >= 0"),
+])
+def test_bad_energies_exit_2_naming_the_flag(args, message, tmp_path):
+    result = invoke("train", ENV, *args, "--out", tmp_path / "run")
+    assert result.exit_code == 2 and message in " ".join(result.output.split()), result.output
+    assert not (tmp_path / "run").exists()

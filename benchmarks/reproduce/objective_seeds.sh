@@ -40,6 +40,8 @@ declare -A FORMS=(
   [charge_target0.5_start0.9]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --gate-start-observe 0.9"
   [charge_minsuccess0.95_start0.9]="--cost-form charge --min-success 0.95 --lam-kp 0.5 --gate-start-observe 0.9"
   [charge_minsuccess0.95]="--cost-form charge --min-success 0.95 --lam-kp 0.5"
+  [penalty_minsuccess0.95_300k_anneal]="--cost-form penalty --min-success 0.95 --lam-kp 0.5 --steps 300000 --anneal-lr"
+  [penalty_minsuccess0.9_300k_anneal]="--cost-form penalty --min-success 0.9 --lam-kp 0.5 --steps 300000 --anneal-lr"
   [charge_target0.5_150k]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 150000"
   [charge_target0.75_150k]="--cost-form charge --target-prediction 0.75 --lam-kp 0.5 --steps 150000"
   [charge_target0.5_300k]="--cost-form charge --target-prediction 0.5 --lam-kp 0.5 --steps 300000"
@@ -99,7 +101,7 @@ run_one() {
   [ -f "$run/eval.json" ] && return 0
   rm -rf "$run"
   OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/$BASE_NAME$seed" --seed "$((seed + SEED_OFFSET))" --steps "$STEPS" \
-    --n-envs 16 ${FORMS[$name]} $EXTRA --out "$run" > /dev/null 2> "/tmp/fork_${name}_$seed.err" || { tail -1 "/tmp/fork_${name}_$seed.err"; return 0; }
+    --n-envs 16 --no-anneal-lr ${FORMS[$name]} $EXTRA --out "$run" > /dev/null 2> "/tmp/fork_${name}_$seed.err" || { tail -1 "/tmp/fork_${name}_$seed.err"; return 0; }
   .venv/bin/opcost eval "$run" --episodes "$EPISODES"
 }
 export -f run_one

@@ -22,7 +22,7 @@ run() {  # run FOLDER FLAGS...: trains and evaluates on 20 episodes, unless eval
   local folder=$1; shift
   [ -f "$folder/eval.json" ] && return 0
   rm -rf "$folder"
-  .venv/bin/opcost train Pendulum-v1 $SETTINGS $EXTRA --threads 1 "$@" --out "$folder" > /dev/null 2> "/tmp/pendulum_$(basename "$folder").err" \
+  .venv/bin/opcost train Pendulum-v1 $SETTINGS --no-anneal-lr $EXTRA --threads 1 "$@" --out "$folder" > /dev/null 2> "/tmp/pendulum_$(basename "$folder").err" \
     && .venv/bin/opcost eval "$folder" --episodes 20 || tail -1 "/tmp/pendulum_$(basename "$folder").err"
 }
 for seed in $SEED_LIST; do

@@ -20,7 +20,7 @@ fork() {
   [ -f "$run/eval.json" ] && return 0
   rm -rf "$run"
   OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$OUT/$name/base/lam0_seed$seed" --seed "$seed" \
-    --steps 50000 --n-envs 16 ${SETTINGS[$name]} --bonus-after 0.5 --cost-form charge --target-prediction 0.5 --lam-kp 0.5 \
+    --steps 50000 --n-envs 16 --no-anneal-lr ${SETTINGS[$name]} --bonus-after 0.5 --cost-form charge --target-prediction 0.5 --lam-kp 0.5 \
     --out "$run" > /dev/null && .venv/bin/opcost eval "$run" --episodes 100
 }
 export -f fork

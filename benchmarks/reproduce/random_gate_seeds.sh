@@ -32,7 +32,7 @@ fork() {
   local rate
   rate=$(.venv/bin/python -c "import json; print(round(json.load(open('$FORKS/charge_target$target/seed$seed/eval.json'))['prediction_rate']['mean'], 3))")
   OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$BASES/$BASE_NAME$seed" --seed "$((seed + SEED_OFFSET))" \
-    --steps "$STEPS" --n-envs 16 --random-gate "$rate" $EXTRA --out "$run" > /dev/null && .venv/bin/opcost eval "$run" --episodes "$EPISODES"
+    --steps "$STEPS" --n-envs 16 --no-anneal-lr --random-gate "$rate" $EXTRA --out "$run" > /dev/null && .venv/bin/opcost eval "$run" --episodes "$EPISODES"
 }
 export -f fork
 export BASES BASE_NAME FORKS ENV_ID STEPS EXTRA EPISODES NAME SEED_OFFSET

@@ -24,6 +24,7 @@ import gymnasium as gym
 import opcost_gym
 from opcost_gym.envs.family import FAMILY_PACKAGES, importable_id, spec_of
 from opcost_gym.pathways import COST_FORMS
+from opcost_gym.sb3.costs import measured_energies
 from opcost_gym.sb3.callbacks import BONUS_METRICS, CONSTRAINTS, PENALTY_UNDER_A_BUDGET
 from opcost_gym.sb3.gates import FORESEEN_TARGETS
 from opcost_gym.sb3.policy import UPDATE_RULES
@@ -34,7 +35,7 @@ from opcost_gym.wrappers import RandomGate
 __all__ = ["TrainConfig", "make_env", "check_envs", "field_help", "package_versions", "ALGOS", "GATES"]
 
 ALGOS = ("opcost-ppo", "recurrent-ppo")
-RUN_SET_ENV_KEYS = ("lam", "k", "asynchronous", "cost_form")  # the wrapper's, set by the run's own fields
+RUN_SET_ENV_KEYS = ("lam", "k", "asynchronous", "cost_form", "energies")  # the wrapper's, set by the run's own fields
 GATES = ("learned", "foreseen")
 BASE_STEPS, FORK_STEPS = 150_000, 300_000  # the recipe's default lengths of a base and of a fork
 _PACKAGES = ("opcost_gym", "gymnasium", *FAMILY_PACKAGES, "stable_baselines3", "sb3_contrib", "torch", "numpy")
@@ -94,6 +95,10 @@ class TrainConfig:
     neutral in episode length) or ``penalty`` (``-lam * energy / max_energy``); by default ``charge``
     where a constraint tunes ``lam`` (the bonus runs away under one, the penalty under a budget, and
     each is refused there), else ``bonus``. ``config.json`` records the form used."""
+    pathway_energies: dict[str, float] | str | None = None
+    """Each pathway's energy by name, in place of the env's (the report's: observe ``k``, predict 1);
+    ``measured``: each pathway's multiply-adds per step in the run's ``OpCostPolicy``, in units of the
+    predictor's, worked out when the run is made and recorded here as numbers (``measured_energies``)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Keywords for the env (``progress_reward``, ``size``, ...)."""
     n_steps: int = 64
@@ -289,6 +294,25 @@ class TrainConfig:
                              "gate_reads_foreseen_error")
         if self.bonus_ramp < 0:
             raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
+        if self.pathway_energies == "measured":
+            self.pathway_energies = self._measured_energies()
+        elif self.pathway_energies is not None and not isinstance(self.pathway_energies, dict):
+            raise ValueError(f"pathway_energies must be 'measured' or a dict of energies by pathway name, "
+                             f"actual value: {self.pathway_energies!r}")
+
+    def _measured_energies(self) -> dict[str, float]:
+        """Each pathway's multiply-adds per step in the ``OpCostPolicy`` this config trains."""
+        if self.algo != "opcost-ppo":
+            raise ValueError("pathway_energies 'measured' counts the multiply-adds of OpCostPolicy: it needs algo 'opcost-ppo'")
+        env = make_env(dataclasses.replace(self, pathway_energies=None), random_gate=False)
+        try:
+            return measured_energies(env, hidden_size=self.hidden_size, update_rule=self.update_rule,
+                                     encoder_kwargs={"pixel_channels": tuple(self.pixel_channels),
+                                                     "pixel_dtype": self.pixel_dtype})
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"pathway_energies 'measured': {error}") from None
+        finally:
+            env.close()
 
     def stages(self) -> list["TrainConfig"]:
         """The config of each curriculum stage, then this config without its curriculum."""
@@ -297,6 +321,8 @@ class TrainConfig:
 
     def wrapper_kwargs(self) -> dict[str, Any]:
         kwargs = {"k": self.k, "cost_form": self.cost_form}
+        if self.pathway_energies is not None:
+            kwargs["energies"] = self.pathway_energies
         return kwargs if self.asynchronous is None else {**kwargs, "asynchronous": self.asynchronous}
 
     def to_json(self) -> dict[str, Any]:

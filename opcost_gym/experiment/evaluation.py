@@ -4,6 +4,8 @@
   pixel envs, ``frames.npz``.
 * ``episode_steps``: plays one episode of a model, step by step.
 * ``summarize``: per-episode rows to the ``eval.json`` summary (means with 95% intervals).
+* ``energy_units``: the episodes' energy per episode and per success in the report's units and in
+  the policy's measured multiply-adds.
 * ``read_traces``, ``write_traces`` and ``prediction_rate_by``: a run's trace rows, and their prediction rate grouped by
   a fact (the env's family, ``opcost_gym.envs.family``, says what a row records about the env).
 """
@@ -11,6 +13,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -24,10 +27,12 @@ from opcost_gym.experiment.config import make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.experiment.training import load_model
 from opcost_gym.experiment.video import decision_frame, write_video
+from opcost_gym.sb3 import OpCostPolicy
+from opcost_gym.sb3.costs import pathway_flops
 from opcost_gym.wrappers import EPISODE_KEY, OBSERVED_KEY, OP_KEY, REWARD_EXT_KEY, REWARD_OPS_KEY, episode_success
 
 __all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "write_traces", "prediction_rate_by", "FRAME_EVERY",
-           "EVAL_SEED"]
+           "EVAL_SEED", "energy_units"]
 
 FRAME_EVERY = 4
 """A pixel env's trace keeps every ``FRAME_EVERY``-th screen."""
@@ -155,7 +160,7 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
     env.close()
 
     report = {"env_id": config.env_id, "model_steps": model.num_timesteps, "seed": seed, "deterministic": deterministic,
-              **summarize(results), "per_episode": results}
+              **summarize(results), "energy_units": energy_units(model, config, results), "per_episode": results}
     run.write_eval(report)
     write_traces(run.traces_file, rows)
     if frames:
@@ -163,6 +168,32 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
                             trace_row=np.array(frame_rows))
     if video_frames:
         write_video(video_frames, run.video_stem, video_format=video_format)
+    return report
+
+
+def energy_units(model, config, episodes: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The episodes' energy in the env's own units (``report``: the report's, observe ``k`` and
+    predict 1, on the paper's envs) and, for an ``OpCostPolicy``, in its ``measured`` multiply-adds per
+    step in units of the predictor's: each pathway's energy, the energy per episode and per successful
+    episode (per unit of return where the env has no success, and the return is positive)."""
+    env = make_env(dataclasses.replace(config, pathway_energies=None), random_gate=False)
+    pathways = env.get_wrapper_attr("pathways")
+    env.close()
+    units = {"report": {p.name: p.energy_cost for p in pathways}}
+    if isinstance(model.policy, OpCostPolicy):
+        flops = pathway_flops(model.policy, pathways)
+        unit = min(f for f, p in zip(flops, pathways) if not p.observes)
+        units["measured"] = {p.name: f / unit for p, f in zip(pathways, flops)}
+    report = {}
+    for name, per_pathway in units.items():
+        energies = [sum(n * per_pathway[p] for p, n in episode["op_counts"].items()) for episode in episodes]
+        report[name] = {"per_pathway": per_pathway, "per_episode": _interval(energies)}
+        if all(episode["success"] is not None for episode in episodes):
+            successes = sum(episode["success"] for episode in episodes)
+            report[name]["per_success"] = sum(energies) / successes if successes else None
+        else:
+            gained = sum(episode["return_ext"] for episode in episodes)
+            report[name]["per_return"] = sum(energies) / gained if gained > 0 else None
     return report
 
 
