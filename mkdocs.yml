@@ -16,6 +16,7 @@ nav:
       - Train and fork a budget: tutorials/train-and-fork.md
       - A gate on the frontier: tutorials/frontier.md
       - Random time costs: tutorials/random-time-costs.md
+      - When looking takes time: tutorials/when-looking-takes-time.md
       - Sweeps on Ray: tutorials/sweeps.md
   - Concepts: concepts.md
   - Environments: environments.md

@@ -112,3 +112,29 @@ def test_the_algorithm_discounts_by_the_realised_ticks_and_the_predictor_sees_th
     # a step's discount is gamma to the ticks that the next observation reports
     np.testing.assert_array_equal(ticks[:-1][within], seen[1:][within])
     assert within.sum() > 8 and set(np.unique(ticks)) == {1.0, 2.0, 3.0}
+
+
+def test_the_asynchronous_presets_let_the_world_move_on_while_the_agent_looks():
+    fixed = gym.make("OpCost-MiniGrid-Dynamic-Obstacles-8x8-Async-v0")
+    fixed.reset(seed=0)
+    world = fixed.unwrapped
+    steps_before = world.step_count
+    *_, info = fixed.step([OBSERVE, 2])  # observe: 2 ticks, the agent stands on the second
+    assert info["ticks"] == 2 and world.step_count == steps_before + 2
+    *_, info = fixed.step([PREDICT, 2])
+    assert info["ticks"] == 1 and world.step_count == steps_before + 3
+    same = gym.make("OpCost-MiniGrid-Dynamic-Obstacles-8x8-v0", asynchronous=True)
+    assert same.get_wrapper_attr("pathways") == fixed.get_wrapper_attr("pathways")
+    random = gym.make("OpCost-MiniGrid-Dynamic-Obstacles-8x8-RandomTicks-v0")
+    assert random.get_wrapper_attr("pathways")[0].time_cost == UniformTicks(1, 3)
+    assert random.observation_space["ticks"] == gym.spaces.Discrete(4)
+
+
+def test_the_asynchronous_vizdoom_preset_waits_on_the_no_op():
+    env = gym.make("OpCost-Vizdoom-DefendCenter-Async-v1")
+    assert env.get_wrapper_attr("pathways")[0].time_cost == 2 and env.get_wrapper_attr("_delay_action") == 0
+    env.reset(seed=0)
+    tics = env.unwrapped.game.get_episode_time()
+    *_, info = env.step([OBSERVE, 1])
+    assert info["ticks"] == 2 and env.unwrapped.game.get_episode_time() == tics + 2 * 4  # two steps of 4 tics
+    env.close()
