@@ -199,10 +199,22 @@ def test_a_lookahead_gate_refuses_what_it_cannot_roll_out():
         LookaheadGate(env, 0.5, continuation="learned")
 
 
+def test_a_lookahead_gate_plays_each_copy_for_as_many_ticks_where_observing_takes_longer():
+    model = tick_model()
+    env = OpCostWrapper(TickEnv(terminate_at=50), k=2, asynchronous=True)
+    env.reset(seed=0)
+    gate = LookaheadGate(env, 0.5, samples=1, horizon=4)
+    with th.inference_mode():
+        worth = gate.worth_of_observing(model.policy, th.zeros(1, 8), np.array([1]))
+    assert worth == 0.0  # each copy plays on until it has spent 4 ticks: here both gather ticks 1 to 4
+    assert env.unwrapped.tick == 0
+
+
 @pytest.mark.parametrize("gate, name", [(ExpectedErrorGate, "an expected-error gate"), (LookaheadGate, "a lookahead gate")])
 def test_a_gate_that_steps_copies_of_the_env_refuses_an_env_its_copies_cannot_stand_for(gate, name):
-    with pytest.raises(ValueError, match=f"^{name} needs synchronous pathways of one tick each"):
-        gate(OpCostWrapper(TickEnv(), k=2, asynchronous=True), 0.5)
+    if gate is ExpectedErrorGate:
+        with pytest.raises(ValueError, match=f"^{name} needs synchronous pathways of one tick each"):
+            gate(OpCostWrapper(TickEnv(), k=2, asynchronous=True), 0.5)
     env = OpCostWrapper(TickEnv())
     env.unwrapped.lock = threading.Lock()
     with pytest.raises(ValueError, match=f"^{name} needs an env that copy.deepcopy copies: "):

@@ -3,7 +3,7 @@
 # (OpCost-MiniGrid-Dynamic-Obstacles-8x8-Async-v0), on SEED_LIST (0 to 4). A phase's name picks it:
 #   bash benchmarks/reproduce/async_seeds.sh bases free_first
 #   bash benchmarks/reproduce/async_seeds.sh free_fork held_fork
-#   RATES_FROM=free_fork bash benchmarks/reproduce/async_seeds.sh coin periodic
+#   bash benchmarks/reproduce/async_seeds.sh coin periodic coin_first periodic_first
 #   bash benchmarks/reproduce/async_seeds.sh target0.5
 # bases:      the recipe: each seed's solved synchronous base (gate held) trained on in the
 #             asynchronous world for STEPS (1M) at lam = 0, gate held, step size annealed;
@@ -11,6 +11,7 @@
 # free_fork:  the gate freed at lam = 0 on a solved asynchronous base, FORK_STEPS (150k);
 # held_fork:  the asynchronous base trained as long, gate held (the always-observing reference);
 # coin, periodic: a coin and a periodic gate at each seed's free_fork rate, forked as long;
+# coin_first, periodic_first: the same at each seed's free_first rate, trained as long as it;
 # target0.5, target0.75: budgets forked from the asynchronous bases.
 # Two runs at a time (PARALLEL); a finished run is not redone.
 set -uo pipefail
@@ -32,12 +33,14 @@ job() {
     free_first) from="$SYNC_BASES/lam0_seed$seed"; flags="--steps $STEPS --anneal-lr --no-hold-gate" ;;
     free_fork)  from="$OUT/bases/seed$seed"; flags="--steps $FORK_STEPS --anneal-lr --no-hold-gate" ;;
     held_fork)  from="$OUT/bases/seed$seed"; flags="--steps $FORK_STEPS --anneal-lr" ;;
-    coin|periodic)
-      local rate
+    coin|periodic|coin_first|periodic_first)
+      local rate source=$RATES_FROM
+      [[ $phase == *_first ]] && source=free_first
       rate=$(.venv/bin/python -c "import json,sys; print(round(json.load(open(sys.argv[1]))['prediction_rate']['mean'], 3))" \
-             "$OUT/$RATES_FROM/seed$seed/eval.json") || return 1
+             "$OUT/$source/seed$seed/eval.json") || return 1
       from="$OUT/bases/seed$seed"; flags="--steps $FORK_STEPS --anneal-lr --random-gate $rate"
-      [ "$phase" = periodic ] && flags="$flags --random-gate-periodic" ;;
+      [[ $phase == *_first ]] && { from="$SYNC_BASES/lam0_seed$seed"; flags="--steps $STEPS --anneal-lr --random-gate $rate"; }
+      [[ $phase == periodic* ]] && flags="$flags --random-gate-periodic" ;;
     target*)    from="$OUT/bases/seed$seed"; flags="--steps $FORK_STEPS --anneal-lr --target-prediction ${phase#target}" ;;
     *) echo "unknown phase $phase" >&2; return 2 ;;
   esac

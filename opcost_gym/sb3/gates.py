@@ -34,7 +34,7 @@ from torch import nn
 
 from opcost_gym.pathways import first_observing, first_predicting
 from opcost_gym.sb3.policy import OpCostPolicy
-from opcost_gym.wrappers import REWARD_EXT_KEY, FixedBeat, episode_success
+from opcost_gym.wrappers import REWARD_EXT_KEY, TICKS_KEY, FixedBeat, episode_success
 
 __all__ = ["CoinGate", "PeriodicGate", "RankedGate", "ForeseenErrorGate", "HindsightGate", "ExpectedErrorGate",
            "LookaheadGate", "RunningThreshold", "ForeseenError", "fit_foreseen_error", "play", "HINDSIGHT_SCORES", "FORESEEN_TARGETS",
@@ -228,7 +228,9 @@ class LookaheadGate:
     copies'. Evaluation only: it reads the env's dynamics, never the observation to come. Where the
     one-step ``HindsightGate`` sees a step's error, it sees the run of steps a choice starts. Many
     steps are worth exactly nothing; ties at the threshold are broken at random, so the rate holds.
-    Needs synchronous pathways and an env whose randomness is its ``np_random``."""
+    Each copy plays ``horizon`` env ticks (steps, where every pathway takes one tick), so where
+    observing takes longer the world of both copies moves on as far. Needs an env whose randomness is
+    its ``np_random``."""
 
     hindsight = False
 
@@ -239,7 +241,7 @@ class LookaheadGate:
                 raise ValueError(f"{name} must be an integer >= 1, actual value: {value!r}")
         if continuation not in LOOKAHEAD_CONTINUATIONS:
             raise ValueError(f"continuation must be one of {LOOKAHEAD_CONTINUATIONS}, actual value: {continuation!r}")
-        self.observe, self.predict = _copyable(env, "a lookahead gate")
+        self.observe, self.predict = _copyable(env, "a lookahead gate", any_ticks=True)
         self.env, self.samples, self.horizon, self.continuation = env, samples, horizon, continuation
         self.draws = np.random.default_rng(seed)
         self.threshold = RunningThreshold(rate, window, ties=self.draws)
@@ -264,16 +266,17 @@ class LookaheadGate:
         ops = [self.observe, self.predict] * self.samples
         actions = [action] * n
         state = hidden.reshape(1, 1, -1).expand(1, n, -1).contiguous()
-        returns, alive = np.zeros(n), np.ones(n, dtype=bool)
-        for t in range(self.horizon):
+        returns, ticks, alive = np.zeros(n), np.zeros(n, dtype=int), np.ones(n, dtype=bool)
+        while True:
             stepped = {}
             for i in np.flatnonzero(alive):
                 obs, _, terminated, truncated, info = copies[i].step(np.array([ops[i], *actions[i]]))
                 returns[i] += info[REWARD_EXT_KEY]
-                alive[i] = not (terminated or truncated)
+                ticks[i] += info[TICKS_KEY]
+                alive[i] = not (terminated or truncated) and ticks[i] < self.horizon
                 stepped[i] = obs
             rows = [i for i in stepped if alive[i]]
-            if not rows or t == self.horizon - 1:
+            if not rows:
                 break
             obs = policy.obs_to_tensor({key: np.stack([stepped[i][key] for i in rows]) for key in stepped[rows[0]]})[0]
             with th.inference_mode():
@@ -411,11 +414,12 @@ def play(model, env: gym.Env, gate: Gate, episodes: int, seed: int, record=None)
     return results
 
 
-def _copyable(env: gym.Env, gate: str) -> tuple[int, int]:
+def _copyable(env: gym.Env, gate: str, any_ticks: bool = False) -> tuple[int, int]:
     """The first observing and predicting pathways of ``env``, which ``gate`` steps copies of; a
-    ``ValueError`` where its copies could not stand for it."""
+    ``ValueError`` where its copies could not stand for it (unless ``any_ticks``, where pathways of
+    more than one tick would make a copy's world another)."""
     pathways = env.get_wrapper_attr("pathways")
-    if not _one_tick_each(pathways):
+    if not any_ticks and not _one_tick_each(pathways):
         raise ValueError(f"{gate} needs synchronous pathways of one tick each: its copies observe")
     try:
         copy.deepcopy(env)
