@@ -43,6 +43,9 @@ def last_screen(env: gym.Env) -> np.ndarray:
     return env.get_wrapper_attr("last_screen")
 
 
+OBSERVE_COLOUR, PREDICT_COLOUR, BOTH_COLOUR = "#d62728", "#1f77b4", "#e377c2"  # a decision's colour in every figure
+
+
 @dataclass(frozen=True)
 class EnvFamily:
     """What the harness knows of a family of envs; every field but ``name`` has a generic default.
@@ -53,8 +56,9 @@ class EnvFamily:
     * ``draw(env)``: the rendered scene and the agent's own view, or ``None`` for no view.
     * ``screen(env)``: the frame a pixel trace keeps (``frames.npz``), or ``None`` for no frames.
     * ``figure_facts``: facts whose prediction rate by value is drawn (``plots.prediction_rate_by_fact``).
-    * ``figures``: extra figures, ``figure(run, path) -> path``, each raising ``RunError`` where the
-      run lacks its data.
+    * ``figures``: extra figures, ``figure(rows, report, env) -> Figure``, drawn from a run's trace
+      rows, its ``eval.json`` and one env of it made with ``render_mode="rgb_array"``; ``None`` where
+      the rows lack its data.
     * ``adapt(env)``: what ``opcost_gym.make`` puts between a raw id of the family and ``OpCostWrapper``.
     """
 
@@ -64,7 +68,7 @@ class EnvFamily:
     draw: Callable[[gym.Env], tuple[np.ndarray, np.ndarray | None]] = _render_scene
     screen: Callable[[gym.Env], np.ndarray] | None = None
     figure_facts: tuple[str, ...] = ()
-    figures: tuple[Callable[[Path, Path], Path], ...] = ()
+    figures: tuple[Callable[[list[dict[str, Any]], dict[str, Any], gym.Env], Any], ...] = ()
     adapt: Callable[[gym.Env], gym.Env] = _as_is
 
 

@@ -26,7 +26,7 @@ from minigrid.core.world_object import Wall
 from minigrid.envs import DynamicObstaclesEnv, MultiRoomEnv
 
 from opcost_gym.envs import check_counts
-from opcost_gym.envs.family import EnvFamily
+from opcost_gym.envs.family import BOTH_COLOUR, OBSERVE_COLOUR, PREDICT_COLOUR, EnvFamily
 from opcost_gym.pathways import Pathway, UniformTicks
 from opcost_gym.wrappers import OpCostWrapper
 
@@ -326,20 +326,15 @@ def grid_and_view(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
     return world.get_full_render(highlight=True, tile_size=world.tile_size), world.get_pov_render(world.tile_size)
 
 
-def episode_paths(run, path, episodes: int = 8):
+def episode_paths(rows: list[dict[str, Any]], report: dict[str, Any], env: gym.Env, episodes: int = 8):
     """The first ``episodes`` evaluation episodes on the rendered grid at their start; each visited
-    cell coloured by the decisions made there: observe, predict, or both."""
+    cell coloured by the decisions made there: observe, predict, or both. ``None`` where the trace
+    rows record no grid positions."""
     import matplotlib.pyplot as plt
 
-    from opcost_gym.experiment import RunError, RunFolder, read_traces
-    from opcost_gym.experiment.config import make_env
-    from opcost_gym.experiment.plots import BOTH_COLOUR, OBSERVE_COLOUR, PREDICT_COLOUR, save_figure
-
-    rows = [row for row in read_traces(run) if row.get("x") is not None]
+    rows = [row for row in rows if row.get("x") is not None]
     if not rows:
-        raise RunError(f"{run}'s traces record no grid positions: run `opcost eval {run}` again")
-    report = RunFolder(run).read_eval()
-    env = make_env(RunFolder(run).read_config(), render_mode="rgb_array")
+        return None
     shown = sorted({row["episode"] for row in rows})[:episodes]
     columns = min(4, len(shown))
     lines = (len(shown) + columns - 1) // columns
@@ -360,11 +355,10 @@ def episode_paths(run, path, episodes: int = 8):
             ax.add_patch(plt.Rectangle((x * tile, y * tile), tile, tile, color=colour, alpha=0.55))
         rate = 1 - np.mean([row["observed"] for row in steps])
         ax.set_title(f"episode {episode}: {len(steps)} steps, predicts {rate:.0%}", fontsize=9)
-    env.close()
     handles = [plt.Rectangle((0, 0), 1, 1, color=c, alpha=0.55) for c in (OBSERVE_COLOUR, PREDICT_COLOUR, BOTH_COLOUR)]
     fig.legend(handles, ["observe", "predict", "both"], loc="lower center", ncol=3)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    return save_figure(fig, path)
+    return fig
 
 
 FAMILY = EnvFamily(

@@ -25,17 +25,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from opcost_gym.envs import family_of  # noqa: E402
+from opcost_gym.envs.family import BOTH_COLOUR, OBSERVE_COLOUR, PREDICT_COLOUR  # noqa: E402
+from opcost_gym.experiment.config import make_env  # noqa: E402
 from opcost_gym.experiment.evaluation import prediction_rate_by, read_traces  # noqa: E402
 from opcost_gym.experiment.run_folder import RunError, RunFolder  # noqa: E402
 from opcost_gym.experiment.seeds import BOOTSTRAP_REPS, over_seeds, seeded_bootstrap  # noqa: E402
 from opcost_gym.sb3.callbacks import CONSTRAINTS  # noqa: E402
 
 __all__ = ["learning_curves", "prediction_rate_by_fact", "mean_frames", "plot_runs", "frontier",
-           "frontier_points", "performance_profile", "save_figure", "DPI", "OBSERVE_COLOUR", "PREDICT_COLOUR",
-           "BOTH_COLOUR"]
+           "frontier_points", "performance_profile", "save_figure", "family_figure", "DPI"]
 
 DPI = 100
-OBSERVE_COLOUR, PREDICT_COLOUR, BOTH_COLOUR = "#d62728", "#1f77b4", "#e377c2"
 
 
 def _progress_rows(run: Path) -> list[dict[str, float]]:
@@ -155,13 +155,27 @@ def plot_runs(runs: list[Path], out: Path) -> tuple[list[Path], list[str]]:
             continue
         family = family_of(RunFolder(run).read_config().env_id)
         figures = [(fact, functools.partial(prediction_rate_by_fact, fact=fact)) for fact in family.figure_facts]
-        figures += [(figure.__name__, figure) for figure in (*family.figures, mean_frames)]
-        for name, figure in figures:
+        figures += [(figure.__name__, functools.partial(family_figure, figure=figure)) for figure in family.figures]
+        for name, figure in [*figures, ("mean_frames", mean_frames)]:
             try:
                 written.append(figure(run, out / f"{run.name}_{name}.png"))
             except RunError:  # the run's traces lack this figure's data
                 continue
     return written, notes
+
+
+def family_figure(run: Path, path: Path, figure) -> Path:
+    """Draws one of the env family's own figures (``EnvFamily.figures``) from the run's traces,
+    ``eval.json`` and an env of it; ``RunError`` where the traces lack its data."""
+    folder = RunFolder(run)
+    env = make_env(folder.read_config(), render_mode="rgb_array")
+    try:
+        fig = figure(read_traces(run), folder.read_eval(), env)
+    finally:
+        env.close()
+    if fig is None:
+        raise RunError(f"{run}'s traces lack the data of {figure.__name__}: run `opcost eval {run}` again")
+    return save_figure(fig, path)
 
 
 def _seed_means(runs: list[Path], metric: str) -> np.ndarray:
