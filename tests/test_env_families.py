@@ -26,7 +26,7 @@ FAMILIES = {"MiniGrid": "minigrid", "Vizdoom": "vizdoom", "ALE": "atari"}
 
 @pytest.mark.parametrize("env_id", OPCOST_IDS)
 def test_each_preset_and_its_raw_id_find_their_family(env_id):
-    expected = next(name for prefix, name in FAMILIES.items() if f"-{prefix}-" in env_id)
+    expected = next((name for prefix, name in FAMILIES.items() if f"-{prefix}-" in env_id), "generic")
     assert family_of(env_id).name == expected
     env = gym.make(env_id)
     assert family_of(env).name == expected

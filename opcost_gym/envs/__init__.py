@@ -26,6 +26,7 @@ OPCOST_IDS = (
     "OpCost-Vizdoom-DefendCenter-Async-v1",
     "OpCost-ALE-Breakout-v5",
     "OpCost-ALE-Pong-v5",
+    "OpCost-Tracking-v0",
 )
 
 
@@ -91,6 +92,8 @@ def register_envs() -> None:
         entry_point="opcost_gym.envs.vizdoom:defend_center",
         kwargs={"frame_skip": 4, "scale_game_variables": True, "asynchronous": True, "delay_action": 0},
     )
+    # ---------------- a task with a computable optimum ----------------
+    gym.register(id="OpCost-Tracking-v0", entry_point="opcost_gym.envs.tracking:tracking")
     # ---------------- Atari (ale-py) ----------------
     for game in ("Breakout", "Pong"):
         gym.register(id=f"OpCost-ALE-{game}-v5", entry_point="opcost_gym.envs.atari:atari", kwargs={"game": game})
