@@ -28,7 +28,7 @@ def blocks(page: Path) -> list[tuple[str, str, str | None]]:
 
 
 def test_every_tutorial_has_code_that_runs():
-    assert len(TUTORIALS) == 5
+    assert len(TUTORIALS) == 6
     for page in TUTORIALS:
         assert any(lang in ("python", "bash") and file is None for lang, _, file in blocks(page)), page.name
 
