@@ -2,8 +2,8 @@
 
 ``train`` and ``sweep`` take every ``TrainConfig`` field as an option (``--n-steps``,
 ``--curriculum '[{"n_rooms": 2}]'``, ...), with the field's default and its docstring as help.
-Bad input (an option out of range, a missing or used run folder) ends with ``error: <message>`` and
-exit status 2; any other error keeps its traceback.
+Bad input (an option out of range, a missing or used run folder) ends with ``error: <message>``,
+naming the flags the user typed, and exit status 2; any other error keeps its traceback.
 """
 
 from __future__ import annotations
@@ -185,10 +185,7 @@ def _config(env_id: str, **options):
                 words = "".join(f" or {word!r}" for word in WORDS.get(name, ()))
                 raise ValueError(f"{_flag(name)} must be a JSON {'object' if first is dict else 'list'}{words}, "
                                  f"actual value: {text!r}")
-    try:
-        return TrainConfig(env_id=env_id, **options)
-    except (ValueError, TypeError) as error:
-        raise ValueError(_as_flags(str(error))) from None
+    return TrainConfig(env_id=env_id, **options)
 
 
 def _checked_config(env_id: str, **options):
@@ -197,10 +194,7 @@ def _checked_config(env_id: str, **options):
     from opcost_gym.experiment.config import check_envs
 
     config = _config(env_id, **options)
-    try:
-        check_envs(config)
-    except ValueError as error:
-        raise ValueError(_as_flags(str(error))) from None
+    check_envs(config)
     return config
 
 

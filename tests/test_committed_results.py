@@ -58,3 +58,12 @@ def assert_re_evaluates(run: Path, committed: dict, tmp_path: Path) -> None:
     evaluate(copy, episodes=committed["episodes"], seed=committed["seed"], deterministic=committed["deterministic"])
     again = RunFolder(copy).read_eval()
     assert {key: again[key] for key in committed} == committed  # what it holds; newer files hold more
+
+
+def test_the_committed_cost_tables_are_what_the_runs_give():
+    import subprocess
+    import sys
+
+    script = RESULTS.parent / "reproduce" / "cost_table.py"
+    built = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, check=True, timeout=600).stdout
+    assert (RESULTS / "cost_tables.md").read_text() == built, "run `python benchmarks/reproduce/cost_table.py --write`"

@@ -12,7 +12,11 @@
 # held_fork:  the asynchronous base trained as long, gate held (the always-observing reference);
 # coin, periodic: a coin and a periodic gate at each seed's free_fork rate, forked as long;
 # coin_first, periodic_first: the same at each seed's free_first rate, trained as long as it;
-# target0.5, target0.75: budgets forked from the asynchronous bases.
+# target0.5, target0.75: budgets forked from the asynchronous bases;
+# scratch:    a base trained from scratch for STEPS, gate held (for the random-ticks preset, whose
+#             observation carries the ticks and so differs from the synchronous task's), e.g.
+#   OUT=benchmarks/results/dynamic_obstacles_async/random_ticks_1m \
+#   ENV_ID=OpCost-MiniGrid-Dynamic-Obstacles-8x8-RandomTicks-v0 bash benchmarks/reproduce/async_seeds.sh scratch
 # Two runs at a time (PARALLEL); a finished run is not redone.
 set -uo pipefail
 cd "$(dirname "$0")/../.."
@@ -31,6 +35,7 @@ job() {
   case $phase in
     bases)      from="$SYNC_BASES/lam0_seed$seed"; flags="--steps $STEPS --anneal-lr" ;;
     free_first) from="$SYNC_BASES/lam0_seed$seed"; flags="--steps $STEPS --anneal-lr --no-hold-gate" ;;
+    scratch)    from=""; flags="--steps $STEPS --anneal-lr" ;;
     free_fork)  from="$OUT/bases/seed$seed"; flags="--steps $FORK_STEPS --anneal-lr --no-hold-gate" ;;
     held_fork)  from="$OUT/bases/seed$seed"; flags="--steps $FORK_STEPS --anneal-lr" ;;
     coin|periodic|coin_first|periodic_first)
@@ -44,7 +49,8 @@ job() {
     target*)    from="$OUT/bases/seed$seed"; flags="--steps $FORK_STEPS --anneal-lr --target-prediction ${phase#target}" ;;
     *) echo "unknown phase $phase" >&2; return 2 ;;
   esac
-  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --from "$from" --seed "$seed" --n-envs 16 $flags \
+  [ -n "$from" ] && flags="--from $from $flags"
+  OMP_NUM_THREADS=1 .venv/bin/opcost train "$ENV_ID" --seed "$seed" --n-envs 16 $flags \
     --out "$run" > "$run.log" 2>&1 && rm -f "$run.log" && .venv/bin/opcost eval "$run" --episodes 100
 }
 export -f job

@@ -6,13 +6,14 @@ each against the setting's reference (its base, trained as long); on ViZDoom, wh
 "success" is the return (kills less deaths) an episode and "a success" a unit of it. Then each seed's numbers.
 
     python benchmarks/reproduce/cost_table.py [EXPERIMENT ...]   # default: all of EXPERIMENTS
+    python benchmarks/reproduce/cost_table.py --write            # all, into benchmarks/results/cost_tables.md
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-from functools import cache
+import json
 from pathlib import Path
 
 from opcost_gym.experiment import RunFolder
@@ -21,6 +22,7 @@ from opcost_gym.experiment.seeds import interval_text, over_seeds
 from opcost_gym.sb3.costs import measured_energies
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
+TABLES = RESULTS / "cost_tables.md"  # what docs/results.md shows; tests/test_committed_results.py rebuilds it
 ASYNC = RESULTS / "dynamic_obstacles_async" / "steps1m"
 SEEDS = RESULTS / "dynamic_obstacles_seeds"
 # experiment: the reference setting first, then the settings beside it
@@ -39,15 +41,23 @@ EXPERIMENTS = {
 }
 
 
-@cache
 def unit_energies(run: Path) -> dict[str, dict[str, float]]:
     """The run's pathway energies in the env's own units and in the policy's measured ones."""
     config = RunFolder(run).read_config()
-    env = make_env(dataclasses.replace(config, pathway_energies=None), random_gate=False)
-    report = {p.name: p.energy_cost for p in env.get_wrapper_attr("pathways")}
-    env.close()
-    return {"report": report, "measured": measured_energies(make_env(config, random_gate=False),
-                                                            hidden_size=config.hidden_size, update_rule=config.update_rule)}
+    key = json.dumps([config.env_id, config.env_kwargs, config.k, config.asynchronous, config.hidden_size,
+                      config.update_rule, config.pixel_channels, config.pixel_dtype, config.pathway_energies])
+    if key not in _ENERGIES:
+        env = make_env(dataclasses.replace(config, pathway_energies=None), random_gate=False)
+        report = {p.name: p.energy_cost for p in env.get_wrapper_attr("pathways")}
+        measured = measured_energies(env, hidden_size=config.hidden_size, update_rule=config.update_rule,
+                                     encoder_kwargs={"pixel_channels": tuple(config.pixel_channels),
+                                                     "pixel_dtype": config.pixel_dtype})
+        env.close()
+        _ENERGIES[key] = {"report": report, "measured": measured}
+    return _ENERGIES[key]
+
+
+_ENERGIES: dict[str, dict[str, dict[str, float]]] = {}  # by what sets them: the env and the architecture
 
 
 def seed_row(run: Path) -> dict[str, float | None]:
@@ -103,13 +113,21 @@ def table(settings: list[Path]) -> list[str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("experiments", nargs="*", help=f"among {list(EXPERIMENTS)} (default: all)")
-    names = parser.parse_args().experiments or list(EXPERIMENTS)
+    parser.add_argument("--write", action="store_true", help=f"write all of them to {TABLES.relative_to(RESULTS.parent)}")
+    args = parser.parse_args()
+    names = args.experiments or list(EXPERIMENTS)
     unknown = [name for name in names if name not in EXPERIMENTS]
     if unknown:
         parser.error(f"unknown experiments {unknown}: choose among {list(EXPERIMENTS)}")
-    for name in names:
-        print(f"## {name}\n")
-        print("\n".join(table(EXPERIMENTS[name])) + "\n")
+    text = tables(names)
+    if args.write:
+        TABLES.write_text(text)
+    print(text, end="")
+
+
+def tables(names) -> str:
+    """The markdown of each experiment's table, under a heading of its name."""
+    return "".join(f"### {name}\n\n" + "\n".join(table(EXPERIMENTS[name])) + "\n\n" for name in names)
 
 
 if __name__ == "__main__":
