@@ -606,8 +606,7 @@ def test_demo_trains_a_base_forks_two_trade_offs_evaluates_and_plots(tmp_path, m
         assert (out / name / "eval.json").is_file()
     for name, constraint in DEMO_FORKS.items():
         config = TrainConfig(**json.loads((out / name / "config.json").read_text())["config"])
-        assert config.fork_from == str((tmp_path / out / "base").resolve())
-        assert config.cost_form == ("charge" if "target_prediction" in constraint else "penalty")
+        assert config.fork_from == str((tmp_path / out / "base").resolve()) and config.cost_form == "charge"
         assert config.anneal_lr and config.steps == 32
         assert {key: getattr(config, key) for key in constraint} == constraint
     assert png_size(out / "figures" / "learning_curves.png") == (2000, 400)

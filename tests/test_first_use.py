@@ -42,7 +42,6 @@ def test_the_bare_command_is_the_recipe():
     fork = TrainConfig(ENV, fork_from="runs/base", target_prediction=0.5)
     assert (fork.steps, fork.anneal_lr, fork.cost_form) == (300_000, True, "charge")
     assert TrainConfig(ENV, fork_from="runs/base", anneal_lr=False, steps=50_000).anneal_lr is False
-    assert TrainConfig(ENV, fork_from="runs/base", min_success=0.9).cost_form == "penalty"  # the least energy at a floor
 
 
 def test_continuous_control_trains_as_it_is(tmp_path):

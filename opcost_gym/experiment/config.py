@@ -92,11 +92,9 @@ class TrainConfig:
     """Whether observing takes ``k`` env ticks; by default as the env sets it (the ``-Async`` presets do)."""
     cost_form: str | None = None
     """``bonus`` (the paper's per-step reward for cheap pathways), ``charge`` (``-lam`` for observing,
-    neutral in episode length) or ``penalty`` (``-lam * energy / max_energy``: every step costs, so
-    predicted steps that lengthen an episode cost what they cost); by default ``penalty`` under a
-    floor (``min_success``, ``min_return``: the least energy that keeps the floor), ``charge`` under a
-    budget (the bonus runs away under a constraint, the penalty under a budget, and each is refused
-    there), else ``bonus``. ``config.json`` records the form used."""
+    neutral in episode length) or ``penalty`` (``-lam * energy / max_energy``); by default ``charge``
+    where a constraint tunes ``lam`` (the bonus runs away under one, the penalty under a budget, and
+    each is refused there), else ``bonus``. ``config.json`` records the form used."""
     pathway_energies: dict[str, float] | str | None = None
     """Each pathway's energy by name, in place of the env's (the report's: observe ``k``, predict 1);
     ``measured``: each pathway's multiply-adds per step in the run's ``OpCostPolicy``, in units of the
@@ -199,8 +197,7 @@ class TrainConfig:
             raise ValueError(f"algo must be one of {ALGOS}, actual value: {self.algo!r}")
         tunes_lam = self.gate == "learned" and any(getattr(self, name) is not None for name in CONSTRAINTS)
         if self.cost_form is None:
-            floor = self.target_prediction is None and (self.min_success is not None or self.min_return is not None)
-            self.cost_form = ("penalty" if floor else "charge") if tunes_lam else "bonus"
+            self.cost_form = "charge" if tunes_lam else "bonus"
         if self.cost_form not in COST_FORMS:
             raise ValueError(f"cost_form must be one of {COST_FORMS}, actual value: {self.cost_form!r}")
         if tunes_lam and self.cost_form == "bonus":
