@@ -97,6 +97,16 @@ def test_a_frame_shows_the_scene_the_view_and_the_strip_of_decisions():
     assert (observed[inner] == view).all() and not (predicted[inner] == view).all()  # the unseen view is greyed
 
 
+def test_the_strip_gives_a_step_a_cell_for_each_tick_it_took():
+    scene = np.zeros((48, 240, 3), np.uint8)
+    strip_row = 48 + 2 * BORDER + 8  # a row inside the strip, below the framed body
+    one = decision_frame(scene, None, [True, False], ticks=[1, 1])[strip_row]
+    slow = decision_frame(scene, None, [True, False], ticks=[3, 1])[strip_row]
+    observed_cells = lambda row: int((row == OBSERVED_COLOUR).all(axis=1).sum())
+    assert observed_cells(slow) > 2 * observed_cells(one) > 0  # the observation that took 3 ticks is 3 cells wide
+    assert (slow == PREDICTED_COLOUR).all(axis=1).sum() == (one == PREDICTED_COLOUR).all(axis=1).sum()
+
+
 def test_vizdoom_frames_show_the_screen():
     env = gym.make("OpCost-Vizdoom-DefendCenter-v0", render_mode="rgb_array")
     env.reset(seed=0)

@@ -82,6 +82,7 @@ def seed_runs(folder: Path) -> list[Path]:
 
 def table(settings: list[Path]) -> list[str]:
     rows = {folder: [seed_row(run) for run in seed_runs(folder)] for folder in settings if folder.is_dir()}
+    rows = {folder: values for folder, values in rows.items() if values}  # a setting not yet evaluated is left out
     reference = next(iter(rows.values()))
     keys = ("prediction_rate", "ticks", "ticks_per_success", "report_per_success", "measured_per_success")
 

@@ -29,7 +29,8 @@ from opcost_gym.experiment.training import load_model
 from opcost_gym.experiment.video import decision_frame, write_video
 from opcost_gym.sb3 import OpCostPolicy
 from opcost_gym.sb3.costs import pathway_flops
-from opcost_gym.wrappers import EPISODE_KEY, OBSERVED_KEY, OP_KEY, REWARD_EXT_KEY, REWARD_OPS_KEY, episode_success
+from opcost_gym.wrappers import (EPISODE_KEY, OBSERVED_KEY, OP_KEY, REWARD_EXT_KEY, REWARD_OPS_KEY, TICKS_KEY,
+                                 episode_success)
 
 __all__ = ["evaluate", "episode_steps", "summarize", "read_traces", "write_traces", "prediction_rate_by", "FRAME_EVERY",
            "EVAL_SEED", "energy_units"]
@@ -130,11 +131,12 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
     video_frames: list[np.ndarray] = []
     results = []
     for episode in range(episodes):
-        return_ext, info, decisions = 0.0, {}, []
+        return_ext, info, decisions, ticks = 0.0, {}, [], []
         for step, (facts, action, info) in enumerate(episode_steps(model, env, seed + episode, deterministic)):
             if episode < video:
                 decisions.append(bool(info[OBSERVED_KEY]))
-                video_frames.append(decision_frame(*family.draw(env), decisions))
+                ticks.append(int(info[TICKS_KEY]))
+                video_frames.append(decision_frame(*family.draw(env), decisions, ticks))
             return_ext += info[REWARD_EXT_KEY]
             next_facts = {f"next_{key}": value for key, value in family.facts(env).items()}
             rows.append({

@@ -4,7 +4,7 @@ Each frame is the scene its env family draws (``EnvFamily.draw``: the whole grid
 beside, where the family draws one, the agent's own view (greyed out on predicted steps, when it
 received nothing), inside
 a border green for an observed step and orange for a predicted one, over a strip of the last
-decisions. ``write_video`` encodes MP4 where imageio's ffmpeg plugin is installed, else a GIF.
+decisions, each as wide as the env ticks it took. ``write_video`` encodes MP4 where imageio's ffmpeg plugin is installed, else a GIF.
 """
 
 from __future__ import annotations
@@ -23,8 +23,11 @@ STRIP = 16
 STRIP_STEPS = 48
 
 
-def decision_frame(scene: np.ndarray, view: np.ndarray | None, decisions: list[bool]) -> np.ndarray:
-    """One video frame; ``decisions`` holds whether each step so far observed, the last one shown."""
+def decision_frame(scene: np.ndarray, view: np.ndarray | None, decisions: list[bool],
+                   ticks: list[int] | None = None) -> np.ndarray:
+    """One video frame; ``decisions`` holds whether each step so far observed, the last one shown, and
+    ``ticks`` the env ticks each took (one each by default): the strip gives a step a cell per tick,
+    so where observing takes longer the world's time shows."""
     observed = decisions[-1]
     panels = [scene]
     if view is not None:
@@ -40,8 +43,15 @@ def decision_frame(scene: np.ndarray, view: np.ndarray | None, decisions: list[b
     framed[BORDER:-BORDER, BORDER:-BORDER] = body
     strip = np.full((STRIP, framed.shape[1], 3), 255, np.uint8)
     cell = framed.shape[1] / STRIP_STEPS
-    for i, step_observed in enumerate(decisions[-STRIP_STEPS:]):
-        strip[2:-2, int(i * cell) + 1:int((i + 1) * cell) - 1] = OBSERVED_COLOUR if step_observed else PREDICTED_COLOUR
+    ticks = [1] * len(decisions) if ticks is None else ticks
+    shown, start = 0, len(decisions)
+    while start > 0 and shown + ticks[start - 1] <= STRIP_STEPS:  # the latest steps whose ticks fit the strip
+        start, shown = start - 1, shown + ticks[start - 1]
+    at = 0
+    for step_observed, step_ticks in zip(decisions[start:], ticks[start:]):
+        colour = OBSERVED_COLOUR if step_observed else PREDICTED_COLOUR
+        strip[2:-2, int(at * cell) + 1:int((at + step_ticks) * cell) - 1] = colour
+        at += step_ticks
     frame = np.concatenate([framed, strip])
     height, width = (-frame.shape[0]) % 16, (-frame.shape[1]) % 16  # video codecs want multiples of 16
     return np.pad(frame, ((0, height), (0, width), (0, 0)), constant_values=255)
