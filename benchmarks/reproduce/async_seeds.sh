@@ -12,7 +12,7 @@
 # held_fork:  the asynchronous base trained as long, gate held (the always-observing reference);
 # coin, periodic: a coin and a periodic gate at each seed's free_fork rate, forked as long;
 # coin_first, periodic_first: the same at each seed's free_first rate, trained as long as it;
-# target0.5, target0.75: budgets forked from the asynchronous bases;
+# target0.5, target0.75: budgets forked from the asynchronous bases (target0.5_300k: for 300k steps);
 # scratch:    a base trained from scratch for STEPS, gate held (for the random-ticks preset, whose
 #             observation carries the ticks and so differs from the synchronous task's), e.g.
 #   OUT=benchmarks/results/dynamic_obstacles_async/random_ticks_1m \
@@ -46,7 +46,10 @@ job() {
       from="$OUT/bases/seed$seed"; flags="--steps $FORK_STEPS --anneal-lr --random-gate $rate"
       [[ $phase == *_first ]] && { from="$SYNC_BASES/lam0_seed$seed"; flags="--steps $STEPS --anneal-lr --random-gate $rate"; }
       [[ $phase == periodic* ]] && flags="$flags --random-gate-periodic" ;;
-    target*)    from="$OUT/bases/seed$seed"; flags="--steps $FORK_STEPS --anneal-lr --target-prediction ${phase#target}" ;;
+    target*)    # target0.5, or target0.5_300k: forked for 300k steps instead of FORK_STEPS
+      local budget=${phase#target} steps=$FORK_STEPS
+      [[ $budget == *_*k ]] && { steps=${budget#*_}; steps=$(( ${steps%k} * 1000 )); budget=${budget%_*}; }
+      from="$OUT/bases/seed$seed"; flags="--steps $steps --anneal-lr --target-prediction $budget" ;;
     *) echo "unknown phase $phase" >&2; return 2 ;;
   esac
   [ -n "$from" ] && flags="--from $from $flags"

@@ -29,7 +29,8 @@ SEEDS = RESULTS / "dynamic_obstacles_seeds"
 EXPERIMENTS = {
     "async_free_first": [ASYNC / "bases", ASYNC / "free_first", ASYNC / "coin_first", ASYNC / "periodic_first"],
     "async_free_fork": [ASYNC / "held_fork", ASYNC / "free_fork", ASYNC / "coin", ASYNC / "periodic"],
-    "async_budgets": [ASYNC / "bases", ASYNC / "target0.5"],
+    "async_budgets": [ASYNC / "bases", ASYNC / "target0.5", ASYNC / "target0.5_300k", ASYNC / "target0.75"],
+    "async_random_ticks": [RESULTS / "dynamic_obstacles_async" / "random_ticks_1m" / "scratch"],
     "floor_seeds0_4": [SEEDS / "base_held_predloss", SEEDS / "forks_predloss" / "penalty_minsuccess0.95_300k_anneal",
                        SEEDS / "forks_predloss" / "charge_target0.5_300k_anneal"],
     "floor_seeds10_14": [SEEDS / "base_held_predloss_seeds10_14",
