@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from opcost_gym.envs import family_of  # noqa: E402
-from opcost_gym.envs.family import BOTH_COLOUR, OBSERVE_COLOUR, PREDICT_COLOUR  # noqa: E402
+from opcost_gym.envs.family import OBSERVE_COLOUR, PREDICT_COLOUR  # noqa: E402
 from opcost_gym.experiment.config import make_env  # noqa: E402
 from opcost_gym.experiment.evaluation import prediction_rate_by, read_traces  # noqa: E402
 from opcost_gym.experiment.run_folder import RunError, RunFolder  # noqa: E402
