@@ -84,6 +84,8 @@ def seed_runs(folder: Path) -> list[Path]:
 def table(settings: list[Path]) -> list[str]:
     rows = {folder: [seed_row(run) for run in seed_runs(folder)] for folder in settings if folder.is_dir()}
     rows = {folder: values for folder, values in rows.items() if values}  # a setting not yet evaluated is left out
+    if not rows:
+        return []
     reference = next(iter(rows.values()))
     keys = ("prediction_rate", "ticks", "ticks_per_success", "report_per_success", "measured_per_success")
 
@@ -129,7 +131,8 @@ def main() -> None:
 
 def tables(names) -> str:
     """The markdown of each experiment's table, under a heading of its name."""
-    return "".join(f"### {name}\n\n" + "\n".join(table(EXPERIMENTS[name])) + "\n\n" for name in names)
+    built = {name: table(EXPERIMENTS[name]) for name in names}
+    return "".join(f"### {name}\n\n" + "\n".join(lines) + "\n\n" for name, lines in built.items() if lines)
 
 
 if __name__ == "__main__":
