@@ -28,6 +28,7 @@ SEEDS = RESULTS / "dynamic_obstacles_seeds"
 # experiment: the reference setting first, then the settings beside it
 EXPERIMENTS = {
     "async_free_first": [ASYNC / "bases", ASYNC / "free_first", ASYNC / "coin_first", ASYNC / "periodic_first"],
+    "async_free_first_seeds10_14": [ASYNC.with_name("steps1m_seeds10_14") / "bases", ASYNC.with_name("steps1m_seeds10_14") / "free_first"],
     "async_free_fork": [ASYNC / "held_fork", ASYNC / "free_fork", ASYNC / "coin", ASYNC / "periodic"],
     "async_budgets": [ASYNC / "bases", ASYNC / "target0.5", ASYNC / "target0.5_300k", ASYNC / "target0.75"],
     "async_random_ticks": [RESULTS / "dynamic_obstacles_async" / "random_ticks_1m" / "scratch"],
