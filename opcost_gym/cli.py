@@ -9,6 +9,7 @@ naming the flags the user typed, and exit status 2; any other error keeps its tr
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import json
 import os
@@ -83,10 +84,11 @@ def _plain(text: str) -> str:
                             else match.group(1), text))
 
 
-def _field_names() -> list[str]:
+@functools.cache
+def _field_names() -> tuple[str, ...]:
     from opcost_gym.experiment import TrainConfig
 
-    return sorted((f.name for f in dataclasses.fields(TrainConfig) if f.name != "env_id"), key=len, reverse=True)
+    return tuple(sorted((f.name for f in dataclasses.fields(TrainConfig) if f.name != "env_id"), key=len, reverse=True))
 
 
 def _flag(name: str) -> str:

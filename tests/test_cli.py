@@ -207,6 +207,7 @@ def test_resume_until_trains_a_killed_run_to_another_step_count(tmp_path, monkey
     assert not (run / "eval.json").exists()
     result = invoke("train", "--resume", run)
     assert result.exit_code == 2 and "finished training at 128 steps: nothing to resume (--until N, above 128" in result.output
+    assert not RunFolder(run).failed_file.exists()  # bad input is not a failed run
     result = invoke("train", "--resume", run, "--until", 100)
     assert result.exit_code == 2 and "finished training at 128 steps" in result.output
     result = invoke("train", "--resume", run, "--lam", 0.5, "--out", tmp_path / "elsewhere")

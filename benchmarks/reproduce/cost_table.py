@@ -12,14 +12,12 @@ each against the setting's reference (its base, trained as long); on ViZDoom, wh
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
 from opcost_gym.experiment import RunFolder
-from opcost_gym.experiment.config import make_env
+from opcost_gym.experiment.config import measured_energies_of, own_energies
 from opcost_gym.experiment.seeds import interval_text, over_seeds
-from opcost_gym.sb3.costs import measured_energies
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 TABLES = RESULTS / "cost_tables.md"  # what docs/results.md shows; tests/test_committed_results.py rebuilds it
@@ -49,13 +47,7 @@ def unit_energies(run: Path) -> dict[str, dict[str, float]]:
     key = json.dumps([config.env_id, config.env_kwargs, config.k, config.asynchronous, config.hidden_size,
                       config.update_rule, config.pixel_channels, config.pixel_dtype, config.pathway_energies])
     if key not in _ENERGIES:
-        env = make_env(dataclasses.replace(config, pathway_energies=None), random_gate=False)
-        report = {p.name: p.energy_cost for p in env.get_wrapper_attr("pathways")}
-        measured = measured_energies(env, hidden_size=config.hidden_size, update_rule=config.update_rule,
-                                     encoder_kwargs={"pixel_channels": tuple(config.pixel_channels),
-                                                     "pixel_dtype": config.pixel_dtype})
-        env.close()
-        _ENERGIES[key] = {"report": report, "measured": measured}
+        _ENERGIES[key] = {"report": own_energies(config), "measured": measured_energies_of(config)}
     return _ENERGIES[key]
 
 

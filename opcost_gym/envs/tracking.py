@@ -142,11 +142,12 @@ def optimal_schedule(a: float = 1.0, q: float = 1.0, r: float = 0.1, p0: float =
         never = float(variance_step(never, a, q, r, False))
         high = max(high, never)
     points = np.geomspace(min(low, q * r / (q + r)) * 0.999, high * 1.001, grid)
+    unmeasured, measured_next = variance_step(points, a, q, r, False), variance_step(points, a, q, r, True)
     values = [np.zeros(grid)]  # values[k]: the cost to go with k steps left, at each point
     for _ in range(horizon):
         later = values[-1]
-        wait = np.interp(variance_step(points, a, q, r, False), points, later)
-        look = price + np.interp(variance_step(points, a, q, r, True), points, later)
+        wait = np.interp(unmeasured, points, later)
+        look = price + np.interp(measured_next, points, later)
         values.append(points + np.minimum(wait, look))
     variance, measured = start, []
     for left in range(horizon, 0, -1):

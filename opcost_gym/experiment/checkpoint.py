@@ -18,9 +18,9 @@ resumed at the end of a curriculum stage, where the envs are made anew in any ca
 from __future__ import annotations
 
 import pickle
-from collections import deque
 import random
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -37,10 +37,9 @@ __all__ = ["Checkpoint", "restore"]
 class Checkpoint(BaseCallback):
     """Saves a checkpoint into the ``run``'s ``checkpoints/`` at the first rollout start ``every`` env
     steps after the last one. ``state`` is the run's resumable state (``stage``, ``stages_passed_at`` and what an
-    earlier checkpoint held); ``envs`` and ``stop`` are set by the training loop for each stage; ``metrics``, the run's logged
-    windows, are saved with it. After
-    ``request_stop`` (a signal's handler calls it) it saves at the next rollout start and ends
-    ``learn`` there."""
+    earlier checkpoint held); ``envs`` and ``stop`` are set by the training loop for each stage;
+    ``metrics``, the run's logged windows, are saved with it. After ``request_stop`` (a signal's
+    handler calls it) it saves at the next rollout start and ends ``learn`` there."""
 
     def __init__(self, run: RunFolder, every: int, state: dict[str, Any], schedule: BonusSchedule,
                  metrics: OpCostMetrics | None = None):
@@ -124,8 +123,9 @@ def restore(run: RunFolder, envs: VecEnv, model, metrics: OpCostMetrics | None =
     """Puts the checkpoint's random generators back and, where it holds them, its env states into
     ``envs`` (``Monitor``-wrapped, as ``make_vec_env`` builds them) and the recurrent state of their
     episodes into ``model``, and the logged windows (SB3's episode buffers, those of ``metrics``).
-    Returns whether the envs were restored: if so the model's last observation is theirs and must be kept. Call it after the model is loaded, which reseeds the
-    generators and resets the recurrent state."""
+    Returns whether the envs were restored: if so the model's last observation is theirs and must be
+    kept. Call it after the model is loaded, which reseeds the generators and resets the recurrent
+    state."""
     with open(run.resume_file, "rb") as file:
         saved = pickle.load(file)
     restored = False

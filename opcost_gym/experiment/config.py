@@ -32,7 +32,7 @@ from opcost_gym.sb3.ppo import TwoStreamRolloutBuffer
 from opcost_gym.sb3.torch_layers import NATURE_CHANNELS, PIXEL_DTYPES
 from opcost_gym.wrappers import RandomGate
 
-__all__ = ["TrainConfig", "make_env", "check_envs", "field_help", "package_versions", "ALGOS", "GATES"]
+__all__ = ["TrainConfig", "make_env", "own_energies", "measured_energies_of", "check_envs", "field_help", "package_versions", "ALGOS", "GATES"]
 
 ALGOS = ("opcost-ppo", "recurrent-ppo")
 RUN_SET_ENV_KEYS = ("lam", "k", "asynchronous", "cost_form", "energies")  # the wrapper's, set by the run's own fields
@@ -295,24 +295,10 @@ class TrainConfig:
         if self.bonus_ramp < 0:
             raise ValueError(f"bonus_ramp must be an integer >= 0, actual value: {self.bonus_ramp!r}")
         if self.pathway_energies == "measured":
-            self.pathway_energies = self._measured_energies()
+            self.pathway_energies = measured_energies_of(self)
         elif self.pathway_energies is not None and not isinstance(self.pathway_energies, dict):
             raise ValueError(f"pathway_energies must be 'measured' or a dict of energies by pathway name, "
                              f"actual value: {self.pathway_energies!r}")
-
-    def _measured_energies(self) -> dict[str, float]:
-        """Each pathway's multiply-adds per step in the ``OpCostPolicy`` this config trains."""
-        if self.algo != "opcost-ppo":
-            raise ValueError("pathway_energies 'measured' counts the multiply-adds of OpCostPolicy: it needs algo 'opcost-ppo'")
-        env = make_env(dataclasses.replace(self, pathway_energies=None), random_gate=False)
-        try:
-            return measured_energies(env, hidden_size=self.hidden_size, update_rule=self.update_rule,
-                                     encoder_kwargs={"pixel_channels": tuple(self.pixel_channels),
-                                                     "pixel_dtype": self.pixel_dtype})
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"pathway_energies 'measured': {error}") from None
-        finally:
-            env.close()
 
     def stages(self) -> list["TrainConfig"]:
         """The config of each curriculum stage, then this config without its curriculum."""
@@ -367,6 +353,31 @@ def make_env(config: TrainConfig, random_gate: bool = True, **overrides) -> gym.
     if not random_gate or config.random_gate is None and config.random_pathways is None:
         return env
     return RandomGate(env, config.random_gate, probabilities=config.random_pathways, periodic=config.random_gate_periodic)
+
+
+def measured_energies_of(config: TrainConfig) -> dict[str, float]:
+    """Each pathway's multiply-adds per step in the ``OpCostPolicy`` ``config`` trains, in units of
+    the predictor's (``measured_energies``)."""
+    if config.algo != "opcost-ppo":
+        raise ValueError("pathway_energies 'measured' counts the multiply-adds of OpCostPolicy: it needs algo 'opcost-ppo'")
+    env = make_env(dataclasses.replace(config, pathway_energies=None), random_gate=False)
+    try:
+        return measured_energies(env, hidden_size=config.hidden_size, update_rule=config.update_rule,
+                                 encoder_kwargs={"pixel_channels": tuple(config.pixel_channels),
+                                                 "pixel_dtype": config.pixel_dtype})
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"pathway_energies 'measured': {error}") from None
+    finally:
+        env.close()
+
+
+def own_energies(config: TrainConfig) -> dict[str, float]:
+    """Each pathway's energy as the run's env sets it, before ``pathway_energies`` (the report's units
+    on the paper's envs)."""
+    env = make_env(dataclasses.replace(config, pathway_energies=None), random_gate=False)
+    energies = {p.name: p.energy_cost for p in env.get_wrapper_attr("pathways")}
+    env.close()
+    return energies
 
 
 def package_versions() -> dict[str, str]:

@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import csv
-import dataclasses
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -23,12 +22,12 @@ import gymnasium as gym
 import numpy as np
 
 from opcost_gym.envs import family_of
-from opcost_gym.experiment.config import make_env
+from opcost_gym.experiment.config import make_env, own_energies
 from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.experiment.training import load_model
 from opcost_gym.experiment.video import decision_frame, write_video
 from opcost_gym.sb3 import OpCostPolicy
-from opcost_gym.sb3.costs import pathway_flops
+from opcost_gym.sb3.costs import policy_energies
 from opcost_gym.wrappers import (EPISODE_KEY, OBSERVED_KEY, OP_KEY, REWARD_EXT_KEY, REWARD_OPS_KEY, TICKS_KEY,
                                  episode_success)
 
@@ -125,7 +124,8 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
     model.set_random_seed(seed)
     family = family_of(config.env_id)
     env = make_env(config, **family.trace_kwargs, **({"render_mode": "rgb_array"} if video else {}))
-    pathway_names = [p.name for p in env.get_wrapper_attr("pathways")]
+    pathways = env.get_wrapper_attr("pathways")
+    pathway_names = [p.name for p in pathways]
     rows: list[dict[str, Any]] = []
     frames, frame_observed, frame_rows = [], [], []
     video_frames: list[np.ndarray] = []
@@ -162,7 +162,7 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
     env.close()
 
     report = {"env_id": config.env_id, "model_steps": model.num_timesteps, "seed": seed, "deterministic": deterministic,
-              **summarize(results), "energy_units": energy_units(model, config, results), "per_episode": results}
+              **summarize(results), "energy_units": energy_units(model, config, pathways, results), "per_episode": results}
     run.write_eval(report)
     write_traces(run.traces_file, rows)
     if frames:
@@ -173,19 +173,15 @@ def evaluate(run: Path, episodes: int = 100, seed: int = EVAL_SEED, deterministi
     return report
 
 
-def energy_units(model, config, episodes: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def energy_units(model, config, pathways, episodes: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """The episodes' energy in the env's own units (``report``: the report's, observe ``k`` and
-    predict 1, on the paper's envs) and, for an ``OpCostPolicy``, in its ``measured`` multiply-adds per
+    predict 1, on the paper's envs) and, for an ``OpCostPolicy``, in its ``measured`` multiply-adds (of
+    the run's ``pathways``) per
     step in units of the predictor's: each pathway's energy, the energy per episode and per successful
     episode (per unit of return where the env has no success, and the return is positive)."""
-    env = make_env(dataclasses.replace(config, pathway_energies=None), random_gate=False)
-    pathways = env.get_wrapper_attr("pathways")
-    env.close()
-    units = {"report": {p.name: p.energy_cost for p in pathways}}
+    units = {"report": own_energies(config)}
     if isinstance(model.policy, OpCostPolicy):
-        flops = pathway_flops(model.policy, pathways)
-        unit = min(f for f, p in zip(flops, pathways) if not p.observes)
-        units["measured"] = {p.name: f / unit for p, f in zip(pathways, flops)}
+        units["measured"] = policy_energies(model.policy, pathways)
     report = {}
     for name, per_pathway in units.items():
         energies = [sum(n * per_pathway[p] for p, n in episode["op_counts"].items()) for episode in episodes]

@@ -173,8 +173,8 @@ class RunFolder:
             record = json.loads(self.config_file.read_text())["config"]
         except (ValueError, KeyError, TypeError) as error:
             raise RunError(f"{self.config_file} is corrupted: {error}") from error
-        module = record.get("env_id", "").partition(":")[0] if ":" in str(record.get("env_id", "")) else None
-        if module is not None and importlib.util.find_spec(module.split(".")[0]) is None:
+        module, colon, _ = str(record.get("env_id", "")).partition(":")
+        if colon and importlib.util.find_spec(module.split(".")[0]) is None:
             raise RunError(f"{self.path} trained on {record['env_id']!r}, whose module {module!r} is not importable "
                            f"from here: run from the folder that holds it, or add that folder to PYTHONPATH")
         try:

@@ -32,7 +32,7 @@ from opcost_gym.experiment.checkpoint import Checkpoint, restore
 from opcost_gym.experiment.config import TrainConfig, make_env
 from opcost_gym.experiment.run_folder import RunError, RunFolder
 from opcost_gym.pathways import first_predicting
-from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostMetrics, OpCostPolicy, OpCostPPO, StopWhenSolved
+from opcost_gym.sb3 import BonusSchedule, ConstrainedLam, OpCostPolicy, OpCostPPO, StopWhenSolved
 from opcost_gym.sb3.callbacks import CONSTRAINTS
 from opcost_gym.sb3.gates import ForeseenErrorGate, fit_foreseen_error
 from opcost_gym.sb3.policy import training_spaces
@@ -136,7 +136,7 @@ def train(config: TrainConfig | None, out: Path, resume: bool = False, progress_
     with run.training_lock():
         try:
             model = _train(run, config, source, resume, progress_bar, until)
-        except TrainingStopped:
+        except RunError:  # bad input or a stop by a signal: the run has not failed
             raise
         except Exception as error:  # the user's env raising, say: the folder says so, the traceback stays
             run.mark_failed(error)
@@ -169,7 +169,7 @@ def _train(run: RunFolder, config: TrainConfig | None, source, resume: bool, pro
 
     schedule = _schedule(config)
     schedule.load_state(state.get("schedule", {}))
-    checkpoint = Checkpoint(run, config.checkpoint_every, state, schedule, OpCostMetrics())
+    checkpoint = Checkpoint(run, config.checkpoint_every, state, schedule)
     stages = config.stages()
     model = load_model(run) if resume else None
     resuming = resume
@@ -240,7 +240,8 @@ def _train_stages(run: RunFolder, config: TrainConfig, source, stages: list[Trai
 
 def _fork_source(config: TrainConfig):
     """The model a fork starts from; ``RunError`` unless it is a finished ``lam = 0`` run of the same env
-    (or of another id with the same spaces: the synchronous task for its ``-Async`` preset) and architecture whose ``eval.json`` shows it solved: success at least ``bonus_after`` (or 0.8),
+    (or of another id with the same spaces: the synchronous task for its ``-Async`` preset) and
+    architecture whose ``eval.json`` shows it solved: success at least ``bonus_after`` (or 0.8),
     or with ``bonus_metric="return"`` (envs without a success flag) a return of at least ``bonus_after``."""
     source = RunFolder(config.fork_from)
     source_config = source.read_config()

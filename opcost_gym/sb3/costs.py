@@ -12,7 +12,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from opcost_gym.sb3.policy import OpCostPolicy, training_spaces
 
-__all__ = ["pathway_flops", "measured_energies"]
+__all__ = ["pathway_flops", "measured_energies", "policy_energies"]
 
 
 def _flops(module: th.nn.Module, *inputs) -> int:
@@ -50,7 +50,12 @@ def measured_energies(env: gym.Env, **policy_kwargs: Any) -> dict[str, float]:
     if all(pathway.observes for pathway in pathways):
         raise ValueError("measured_energies needs a predicting pathway (observes=False) to measure against")
     policy_kwargs.setdefault("pathway_keys", env.get_wrapper_attr("pathway_keys"))
-    policy = OpCostPolicy(*training_spaces(env), lambda _: 0.0, **policy_kwargs)
+    return policy_energies(OpCostPolicy(*training_spaces(env), lambda _: 0.0, **policy_kwargs), pathways)
+
+
+def policy_energies(policy: OpCostPolicy, pathways) -> dict[str, float]:
+    """Each of ``pathways``' energy in ``policy``: its ``pathway_flops`` in units of the cheapest
+    predicting pathway's."""
     flops = pathway_flops(policy, pathways)
     unit = min(f for f, pathway in zip(flops, pathways) if not pathway.observes)
     return {pathway.name: f / unit for pathway, f in zip(pathways, flops)}
