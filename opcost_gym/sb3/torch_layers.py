@@ -117,7 +117,8 @@ class PerceptionEncoder(nn.Module):
     ``is_image_space``: uint8 in [0, 255]) goes through ``nature_cnn`` on values / 255, or
     ``small_pixel_cnn`` where a side is under 36; any other 3-D ``Box`` is a grid of ids (``grid_cnn``
     on raw values, e.g. MiniGrid's image, declared with its true bounds), as is a uint8 image with a
-    side under 16 (on values / 255); an image with a side under 7, and anything else, is flattened
+    side under 16 (on raw values too: MiniGrid's view there holds ids); an image with a side under 7,
+    and anything else, is flattened
     (Discrete and MultiDiscrete one-hot) through a 64-unit MLP. ``pixel_channels`` sets the Nature CNN's widths;
     ``pixel_dtype="bfloat16"`` runs the pixel CNNs in bfloat16 (fast on CPUs with AVX-512 BF16 or AMX,
     slow on others, with a warning; the weights stay float32). The CNNs of one-channel screens run in
